@@ -11,29 +11,21 @@
 # bit-exactly. After its training, each job evaluates its final expert on the 500 test seeds
 # (runs/experts/<run>/test_eval.json); experiments/plot_experts.py then draws the curves and tables.
 #
-# Budget and the chosen N (why 8k env steps, not the paper's 5000 episodes):
-#   Probe (900-step runs, 3 at once, batch 256, /tmp/rate_*): SAC 8.4, QSM 7.0 updates/s per process;
-#   env steps alone run at ~1500/s, so updates are the whole cost. In the real runs the machine was
-#   busier (other engineers' jobs took ~1.2 of the 2 cores): each of our processes got ~0.27 of a
-#   core, QSM 3.9 and SAC 5.1 updates/s (~54 ms CPU per QSM update). A first set (16k steps, started
-#   04:41) was stopped at 10k steps: the simulator's crowd code changed under it (commits c1ffc14,
-#   e0aff5b at 04:47), and the resume check correctly refused to continue those runs on another
-#   environment; they are kept in runs/experts_env_pre_c1ffc14/. The restart is sized to what is left:
-#   learning_starts 2000 (SB3 uses 100, CleanRL 5e3: random actions in this crowd collide within ~5
-#   steps, so 2000 steps are already ~400 episodes of collision data) and STEPS=8000 = 6000 updates:
-#   QSM ~26 min + evaluations per run, SAC ~20 min; QSM runs first (the base policy is built from
-#   them), the SAC wave second. Everything else is baselines/{sac,qsm}.toml unchanged (batch 256,
-#   UTD 1); the override is recorded in each run's config.json. 8k steps is a few hundred episodes,
-#   far below the paper's 5000 episodes: the curves show how far this budget gets, not converged
-#   experts. Rerun with a larger STEPS to continue the same runs exactly (`steps` is not part of a
-#   run's identity, a resumed run continues bit-for-bit).
+# Session 2 (runs/experts_v2): baselines/{sac,qsm}.toml unchanged, no overrides. Two budget choices are
+# now in those files: the warm-up steps (learning_starts: SAC 5e3, QSM 1e4) play CrowdNav's ORCA
+# demonstrator instead of uniform noise, and potential-based progress shaping (Phi = -0.1 d_goal) is
+# added to the replayed reward (see socnav_mj/pipeline/pretrain.py). Session 1's runs (runs/experts,
+# random warm-up, sparse reward, 8k steps) reached 0 % success; results/experts/summary.md keeps them.
+# ALGOS picks the waves (QSM first: the base policy is built from it). On a quiet machine a QSM
+# process does ~15 updates/s with 3 running at once on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-ROOT=${ROOT:-runs/experts}
-STEPS=${STEPS:-8000}
+ROOT=${ROOT:-runs/experts_v2}
+STEPS=${STEPS:-60000}
+ALGOS=${ALGOS:-"qsm sac"}
 SEEDS=${SEEDS:-"0 1 2"}
 JOBS=${JOBS:-3}
-EVAL_EVERY=${EVAL_EVERY:-2000}
+EVAL_EVERY=${EVAL_EVERY:-5000}
 EVAL_EPISODES=${EVAL_EPISODES:-50}
 mkdir -p "$ROOT"
 
@@ -61,7 +53,7 @@ job() {  # one run: train (or resume) to STEPS, then the test-seed evaluation of
   export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
   .venv/bin/socnav-mj pretrain --algo "$algo" --task Square30 --robot holonomic --seed "$seed" \
     --steps "$STEPS" --out "$dir" --resume --eval-every "$EVAL_EVERY" \
-    --eval-episodes "$EVAL_EPISODES" --override learning_starts=2000 --json \
+    --eval-episodes "$EVAL_EPISODES" --json \
     >> "$dir.log" 2>&1 &&
   .venv/bin/python experiments/plot_experts.py --eval-run "$dir" >> "$dir.log" 2>&1
 }
@@ -72,7 +64,7 @@ if [[ -f "$ROOT/driver.pid" ]] && kill -0 "$(cat "$ROOT/driver.pid")" 2>/dev/nul
   echo "runs are already going (driver pid $(cat "$ROOT/driver.pid")); see: $0 status"; exit 1
 fi
 list=()
-for algo in qsm sac; do for seed in $SEEDS; do list+=("$algo $seed"); done; done
+for algo in $ALGOS; do for seed in $SEEDS; do list+=("$algo $seed"); done; done
 # the three QSM runs first: the base policy is built from them (and they are the slowest)
 printf '%s\n' "${list[@]}" > "$ROOT/jobs.txt"
 nohup setsid bash -c "xargs -P $JOBS -L 1 bash -c 'job \$0 \$1' < $ROOT/jobs.txt" \

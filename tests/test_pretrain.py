@@ -181,3 +181,63 @@ def test_override_validation() -> None:
         parse_overrides("sac", ["batch_size=3.5"])
     with pytest.raises(ValueError, match="not key=value"):
         parse_overrides("sac", ["batch_size"])
+
+
+def test_warmup_plays_the_orca_demonstrator_and_shaping_is_potential_based(tmp_path: Path) -> None:
+    """The replay's warm-up actions are ORCA's (0.15 m safety) and its rewards carry exactly
+    F = gamma * Phi(s') - Phi(s), Phi = -c * d_goal, on top of the env's eq. (1) reward."""
+    from socnav_mj.policies import make_policy
+    from socnav_mj.pipeline.pretrain import goal_distance
+
+    out = tmp_path / "run"
+    coef = 0.1
+    train(spec("sac", 60, overrides=TINY["sac"] | {"warmup_policy": "orca_il",
+                                                 "progress_shaping": coef}), out, progress=False)
+    rep = ckpt(out)["replay"]
+    gamma = json.loads((out / "config.json").read_text())["hparams"]["gamma"]
+    env = make_env("Square30", "holonomic")
+    orca = make_policy("orca_il", env)
+    obs, _ = env.reset(seed=train_episode_seed(3, 0))
+    shaped_total, env_return = 0.0, 0.0
+    for i in range(60):
+        action = orca.act(obs)
+        assert np.array_equal(rep["action"][i].numpy(), action), i
+        nxt, r, term, trunc, _ = env.step(action)
+        expected = r + coef * (goal_distance(obs) - gamma * goal_distance(nxt))
+        assert rep["reward"][i].item() == pytest.approx(expected, abs=1e-6), i
+        shaped_total += expected - r
+        env_return += r
+        obs = nxt
+        assert not (term or trunc)  # the 60 steps stay inside the first episode
+    env.close()
+    assert shaped_total > 0.01  # ORCA heads for the goal: the shaping term is not zero
+    # the logged return of the episode in progress is eq. (1)'s, unshaped
+    assert ckpt(out)["loop"]["ep_return"] == pytest.approx(env_return, abs=1e-9)
+
+
+def test_random_warmup_and_no_shaping_restore_cleanrl(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    train(spec("sac", 40, overrides=TINY["sac"] | {"warmup_policy": "random",
+                                                 "progress_shaping": 0.0}), out, progress=False)
+    rep = ckpt(out)["replay"]
+    env = make_env("Square30", "holonomic")
+    obs, _ = env.reset(seed=train_episode_seed(3, 0))
+    rewards = []
+    for i in range(40):
+        obs, r, term, trunc, _ = env.step(rep["action"][i].numpy())
+        rewards.append(r)
+        if term or trunc:
+            break
+    env.close()
+    n = len(rewards)
+    assert np.allclose(rep["reward"][:n].numpy(), rewards)
+    acts = rep["action"][:n].numpy()
+    assert acts.std() > 0.3  # uniform in [-1, 1] (std 0.58), not a policy's smooth commands
+
+
+@pytest.mark.parametrize("bad", [{"warmup_policy": "teleport"}, {"progress_shaping": -0.1}])
+def test_bad_warmup_or_shaping_is_named(bad: dict, tmp_path: Path) -> None:
+    from socnav_mj.pipeline.common import PipelineError
+
+    with pytest.raises(PipelineError, match=next(iter(bad))):
+        train(spec("sac", 10, overrides=TINY["sac"] | bad), tmp_path / "x", progress=False)

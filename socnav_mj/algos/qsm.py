@@ -8,8 +8,10 @@ shared/reference/algorithms.md Sec. 2) where it differs from the paper:
 - it is the *mean* of the two critics' gradients, from the critics after this step's update,
 - the target is -M_q * grad (README omits the minus sign),
 - TD targets use the min of two target critics at a' = clip(DDPM(s') + N(0, 0.1^2), -1, 1); no entropy.
-Deliberate differences: cosine beta schedule by default (the official default is "vp"; both are
-available), GATv2 encoders, 256-wide MLPs instead of 512 (CPU budget), twin critics sharing one encoder.
+Deliberate differences: GATv2 encoders, 256-wide MLPs instead of 512 (CPU budget), twin critics sharing
+one encoder. The beta schedule is the official "vp" (baselines/qsm.toml says why cosine is worse at
+T = 5; both are available). The training loop adds two budget choices of its own (ORCA warm-up data,
+potential-based progress shaping): see socnav_mj/pipeline/pretrain.py.
 """
 
 from __future__ import annotations
@@ -55,6 +57,8 @@ class QSMConfig:
     train_freq: int
     gradient_steps: int
     total_episodes: int
+    warmup_policy: str  # "random" | "orca" | "orca_il": actions of the first learning_starts steps
+    progress_shaping: float  # potential-based shaping coefficient (per m), training only; 0: off
     # networks
     embed_dim: int
     gat_heads: int

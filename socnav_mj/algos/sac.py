@@ -3,8 +3,9 @@
 Used to build the "multi-seed SAC" base-policy data set. The update itself is `SACCore` (shared with
 DSRL / residual RL / Policy Decorator); this file only wires networks, acting and checkpoints.
 The training loop (elsewhere) calls `agent.act(obs)`, `replay.add(...)`,
-`agent.update(replay.sample(cfg.batch_size, rng))`; before `learning_starts` it plays uniform
-random actions, and it runs `gradient_steps` updates every `train_freq` env steps.
+`agent.update(replay.sample(cfg.batch_size, rng))`; before `learning_starts` it plays the
+`warmup_policy` (ORCA demonstrations or uniform random actions), and it runs `gradient_steps`
+updates every `train_freq` env steps.
 """
 
 from __future__ import annotations
@@ -43,6 +44,8 @@ class SACConfig:
     train_freq: int
     gradient_steps: int
     total_episodes: int
+    warmup_policy: str  # "random" | "orca" | "orca_il": actions of the first learning_starts steps
+    progress_shaping: float  # potential-based shaping coefficient (per m), training only; 0: off
     # networks
     embed_dim: int
     gat_heads: int

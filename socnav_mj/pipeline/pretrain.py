@@ -1,11 +1,21 @@
 """Train one SAC or QSM expert (the data sources of the base diffusion policy), resumably.
 
 CleanRL-style off-policy loop, in the algorithm's order:
-  for each env step: a = uniform random (first `learning_starts` steps) or agent.act(s);
-  s', r, terminated, truncated = env.step(a); replay.add(s, a, r, s', terminated) -- a time-limit
+  for each env step: a = warm-up action (first `learning_starts` steps) or agent.act(s);
+  s', r, terminated, truncated = env.step(a); replay.add(s, a, r + F, s', terminated) -- a time-limit
   truncation is *not* terminal and s' is the true final observation (this env has no autoreset);
   if step > learning_starts and step % train_freq == 0: `gradient_steps` updates;
   at an episode end: log the episode, reset with the next training seed.
+Two budget choices (hparams `warmup_policy`, `progress_shaping`; sources in baselines/*.toml):
+- Warm-up actions come from a reference policy (default "orca_il", CrowdNav's ORCA demonstrator
+  with a 0.15 m safety space) rather than uniform noise: in Square30 random play never reaches the
+  goal, so a sparse-reward critic has nothing to propagate. The demonstrator only fills the replay
+  (no behaviour cloning); "random" restores CleanRL's uniform actions.
+- Potential-based shaping F = gamma*Phi(s') - Phi(s), Phi(s) = -c * d_goal(s) (Ng et al. 1999), is
+  added to the reward stored in the replay only; logged returns and evaluations use the paper's
+  eq. (1). Phi(s') is kept at terminal states as well: with Phi(terminal) = 0 a collision far from
+  the goal would pay +c*d, more than its -0.25 penalty. So a collision also forfeits the remaining
+  potential -c*d_T, a small bias towards progress that we accept.
 Training episode k of seed S uses case seed TRAIN_SEED_OFFSET + S * 1_000_000 + k, so runs are
 reproducible and never overlap the validation (0..99) or test (1000..1499) cases.
 
@@ -165,6 +175,31 @@ def make_agent(algo: str, cfg: Any, seed: int) -> SACAgent | QSMAgent:
 def actor_module(agent: SACAgent | QSMAgent) -> torch.nn.Module:
     """The network that acts: the Gaussian actor (SAC) or the score network (QSM)."""
     return agent.actor if isinstance(agent, SACAgent) else agent.score_net
+
+
+def make_warmup_policy(name: str, env: Any) -> Any | None:
+    """The warm-up actor: None for uniform random actions, else a reference policy by name."""
+    from socnav_mj.policies import SAFETY_SPACE, make_policy
+
+    if name == "random":
+        return None
+    if name not in SAFETY_SPACE:
+        raise PipelineError(f"unknown warmup_policy {name!r}; choose 'random' or one of "
+                            f"{sorted(SAFETY_SPACE)}")  # fmt: skip
+    return make_policy(name, env)
+
+
+def goal_distance(obs: Mapping[str, np.ndarray]) -> float:
+    """Distance to the goal from the robot-frame observation (its first two entries)."""
+    return math.hypot(float(obs["robot"][0]), float(obs["robot"][1]))
+
+
+def shaping_term(obs: Mapping[str, np.ndarray], next_obs: Mapping[str, np.ndarray],
+                 coef: float, gamma: float) -> float:
+    """F = gamma * Phi(s') - Phi(s) with Phi(s) = -coef * d_goal(s); 0 when coef is 0."""
+    if coef == 0.0:
+        return 0.0
+    return coef * (goal_distance(obs) - gamma * goal_distance(next_obs))
 
 
 # ---------------------------------------------------------------- run spec and records
@@ -370,6 +405,9 @@ class Pretrainer:
         n_peds = self.env.observation_space["pedestrians"].shape[0]
         self.agent = make_agent(spec.algo, self.cfg, spec.seed)
         self.replay = ReplayBuffer(self.cfg.buffer_size, n_peds)
+        self.warmup = make_warmup_policy(self.cfg.warmup_policy, self.env)
+        if not self.cfg.progress_shaping >= 0.0:
+            raise PipelineError(f"progress_shaping must be >= 0, got {self.cfg.progress_shaping!r}")
         self.loss_keys = LOSS_KEYS[spec.algo]
         self.cols = progress_cols(spec.algo)
         self.progress_path, self.eval_path = self.out / "progress.csv", self.out / "eval.csv"
@@ -538,7 +576,10 @@ class Pretrainer:
         try:
             while st.env_steps < spec.steps and self._stop_signal is None:
                 if st.env_steps < cfg.learning_starts:
-                    action = self.rng.uniform(-1.0, 1.0, 2).astype(np.float32)
+                    if self.warmup is None:
+                        action = self.rng.uniform(-1.0, 1.0, 2).astype(np.float32)
+                    else:
+                        action = np.asarray(self.warmup.act(self.obs), np.float32)
                 else:
                     action = np.asarray(self.agent.act(self.obs), np.float32)
                 next_obs, reward, terminated, truncated, info = self.env.step(action)
@@ -548,7 +589,9 @@ class Pretrainer:
                 st.ep_len += 1
                 st.ep_actions.append(action)
                 # on truncation next_obs is the true final observation and terminated is False
-                self.replay.add(self.obs, action, reward, next_obs, bool(terminated))
+                train_reward = float(reward) + shaping_term(
+                    self.obs, next_obs, cfg.progress_shaping, cfg.gamma)
+                self.replay.add(self.obs, action, train_reward, next_obs, bool(terminated))
                 self.obs = next_obs
                 if st.env_steps > cfg.learning_starts and st.env_steps % cfg.train_freq == 0:
                     for _ in range(cfg.gradient_steps):

@@ -186,8 +186,8 @@ def test_override_validation() -> None:
 def test_warmup_plays_the_orca_demonstrator_and_shaping_is_potential_based(tmp_path: Path) -> None:
     """The replay's warm-up actions are ORCA's (0.15 m safety) and its rewards carry exactly
     F = gamma * Phi(s') - Phi(s), Phi = -c * d_goal, on top of the env's eq. (1) reward."""
-    from socnav_mj.policies import make_policy
     from socnav_mj.pipeline.pretrain import goal_distance
+    from socnav_mj.policies import make_policy
 
     out = tmp_path / "run"
     coef = 0.1

@@ -183,9 +183,9 @@ def test_override_validation() -> None:
         parse_overrides("sac", ["batch_size"])
 
 
-def test_warmup_plays_the_orca_demonstrator_and_shaping_is_potential_based(tmp_path: Path) -> None:
+def test_warmup_plays_the_orca_demonstrator_and_shaping_rewards_progress(tmp_path: Path) -> None:
     """The replay's warm-up actions are ORCA's (0.15 m safety) and its rewards carry exactly
-    F = gamma * Phi(s') - Phi(s), Phi = -c * d_goal, on top of the env's eq. (1) reward."""
+    F = c * (d_goal(s) - d_goal(s')) on top of the env's eq. (1) reward."""
     from socnav_mj.pipeline.pretrain import goal_distance
     from socnav_mj.policies import make_policy
 
@@ -194,7 +194,6 @@ def test_warmup_plays_the_orca_demonstrator_and_shaping_is_potential_based(tmp_p
     train(spec("sac", 60, overrides=TINY["sac"] | {"warmup_policy": "orca_il",
                                                  "progress_shaping": coef}), out, progress=False)
     rep = ckpt(out)["replay"]
-    gamma = json.loads((out / "config.json").read_text())["hparams"]["gamma"]
     env = make_env("Square30", "holonomic")
     orca = make_policy("orca_il", env)
     obs, _ = env.reset(seed=train_episode_seed(3, 0))
@@ -203,14 +202,17 @@ def test_warmup_plays_the_orca_demonstrator_and_shaping_is_potential_based(tmp_p
         action = orca.act(obs)
         assert np.array_equal(rep["action"][i].numpy(), action), i
         nxt, r, term, trunc, _ = env.step(action)
-        expected = r + coef * (goal_distance(obs) - gamma * goal_distance(nxt))
+        expected = r + coef * (goal_distance(obs) - goal_distance(nxt))
         assert rep["reward"][i].item() == pytest.approx(expected, abs=1e-6), i
         shaped_total += expected - r
         env_return += r
         obs = nxt
         assert not (term or trunc)  # the 60 steps stay inside the first episode
+    # the terms telescope to c * (d_0 - d_60), and the robot moved, so they are not zero
+    d0 = goal_distance(env.reset(seed=train_episode_seed(3, 0))[0])
+    assert shaped_total == pytest.approx(coef * (d0 - goal_distance(obs)), abs=1e-5)
+    assert abs(shaped_total) > 0.01
     env.close()
-    assert shaped_total > 0.01  # ORCA heads for the goal: the shaping term is not zero
     # the logged return of the episode in progress is eq. (1)'s, unshaped
     assert ckpt(out)["loop"]["ep_return"] == pytest.approx(env_return, abs=1e-9)
 

@@ -11,11 +11,14 @@ Two budget choices (hparams `warmup_policy`, `progress_shaping`; sources in base
   with a 0.15 m safety space) rather than uniform noise: in Square30 random play never reaches the
   goal, so a sparse-reward critic has nothing to propagate. The demonstrator only fills the replay
   (no behaviour cloning); "random" restores CleanRL's uniform actions.
-- Potential-based shaping F = gamma*Phi(s') - Phi(s), Phi(s) = -c * d_goal(s) (Ng et al. 1999), is
-  added to the reward stored in the replay only; logged returns and evaluations use the paper's
-  eq. (1). Phi(s') is kept at terminal states as well: with Phi(terminal) = 0 a collision far from
-  the goal would pay +c*d, more than its -0.25 penalty. So a collision also forfeits the remaining
-  potential -c*d_T, a small bias towards progress that we accept.
+- Progress shaping F = c * (d_goal(s) - d_goal(s')) is added to the reward stored in the replay
+  only; logged returns and evaluations use the paper's eq. (1). It is the potential Phi = -c*d_goal
+  taken with gamma = 1 (the "potential reward" of CrowdNav's successors, e.g. DS-RNN), not Ng et al.'s
+  gamma*Phi(s') - Phi(s): with gamma < 1 that form pays c*(1-gamma)*d per step for standing still,
+  more the farther away the robot is, and our first Square30 experts (runs/experts_v2_potential_gamma,
+  20k QSM updates x 3 seeds, 0 % success) learned to run away from the crowd and time out. With
+  gamma = 1 standing still earns nothing, retreating costs, and a collision forfeits the progress not
+  yet made, c*d_T, besides its -0.25; the price is that it is not exactly policy-invariant.
 Training episode k of seed S uses case seed TRAIN_SEED_OFFSET + S * 1_000_000 + k, so runs are
 reproducible and never overlap the validation (0..99) or test (1000..1499) cases.
 
@@ -196,10 +199,11 @@ def goal_distance(obs: Mapping[str, np.ndarray]) -> float:
 
 def shaping_term(obs: Mapping[str, np.ndarray], next_obs: Mapping[str, np.ndarray],
                  coef: float, gamma: float) -> float:
-    """F = gamma * Phi(s') - Phi(s) with Phi(s) = -coef * d_goal(s); 0 when coef is 0."""
+    """F = coef * (d_goal(s) - d_goal(s')): progress towards the goal (module docstring: why not
+    gamma * Phi(s') - Phi(s)); 0 when coef is 0. `gamma` is unused, kept for a stable call."""
     if coef == 0.0:
         return 0.0
-    return coef * (goal_distance(obs) - gamma * goal_distance(next_obs))
+    return coef * (goal_distance(obs) - goal_distance(next_obs))
 
 
 # ---------------------------------------------------------------- run spec and records

@@ -65,7 +65,7 @@ def ensure_expert(algo: str, seed: int, *, experts_dir: Path, out: Path, task: s
 def build_base(
     algo: str, seeds: Sequence[int], out: str | Path, *, task: str = "Square30",
     robot: str = "holonomic", steps_pretrain: int | None = None, episodes_collect: int = 5000,
-    steps_distill: int = 20000, retrain: bool = False, experts_dir: str | Path = EXPERTS_DIR,
+    steps_distill: int = 60000, retrain: bool = False, experts_dir: str | Path = EXPERTS_DIR,
     collect_seed: int = 0, num_envs: int = 8, distill_args: Any = None, export: str | Path | None = None,
     progress: bool = True, command: Sequence[str] | None = None, num_pedestrians: int | None = None,
 ) -> dict[str, Any]:
@@ -148,7 +148,8 @@ def register(sub: Any) -> None:
     p.add_argument("--steps-pretrain", type=int, default=None,
                    help="env steps per expert when one must be trained (missing or --retrain)")
     p.add_argument("--episodes-collect", type=int, default=5000, help="episodes per expert (paper: 5000)")
-    p.add_argument("--steps-distill", type=int, default=20000)
+    p.add_argument("--steps-distill", type=int, default=60000,
+                   help="DDPM imitation steps (60k: see DistillSpec for the measured fidelity)")
     p.add_argument("--out", required=True, help="build directory (experts/, data/, distill/, base.pt)")
     p.add_argument("--retrain", action="store_true", help="train experts even if shipped ones exist")
     p.add_argument("--experts-dir", default=str(EXPERTS_DIR))

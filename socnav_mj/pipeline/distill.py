@@ -77,8 +77,11 @@ class DistillSpec:
     checkpoint_every: int = 1000
     log_every: int = 100
     val_fraction: float = 0.05
-    embed_dim: int = 32
-    gat_heads: int = 2
+    # Fidelity, measured (experiments/distill_fidelity.py, results/fidelity/): on Corridor5 ORCA demos a
+    # 32-wide, 2-head encoder trained 20k-30k steps reproduced the demonstrator's 86 % as 14-32 %; 64 wide,
+    # 4 heads and 60k steps reach 74 %. The distilled base underfits long before it overfits.
+    embed_dim: int = 64
+    gat_heads: int = 4
     gat_layers: int = 1
     hidden_dim: int = 256
     num_layers: int = 3

@@ -160,3 +160,26 @@ def test_warmup_acting_is_the_unsteered_base() -> None:
     a = agent.act_base(obs, g1)
     ref = BasePolicy(base).act_torch({k: torch.as_tensor(v) for k, v in obs.items()}, torch.randn(4, 2, generator=g2))
     np.testing.assert_array_equal(a, ref.numpy())
+
+
+def test_distill_actor_fraction_puts_the_actors_noises_into_the_q_w_rows() -> None:
+    """With fraction f, the first f*B distillation rows are pi^w(s) samples (inside the box, and
+    decoded by the base like every other row); with 0 (the paper's setting) all rows are N(0, I)."""
+    batch = filled().sample(32, np.random.default_rng(0))
+    for frac, n_actor in ((0.0, 0), (0.5, 16)):
+        agent = DSRLAgent(tiny_base(), small_cfg(distill_actor_fraction=frac), seed=0)
+        gen_state = agent.generator.get_state()
+        _, _, w, a_w = agent.decode_all(batch)
+        agent.generator.set_state(gen_state)  # replay the draws in decode_all's order: w', N(0, I), pi^w
+        agent.actor.sample(batch.next_obs, agent.generator)
+        gauss = agent.distill_noise(32)
+        assert torch.equal(w[:, n_actor:], gauss[:, n_actor:])
+        if n_actor:
+            w_pi, _ = agent.actor.sample({k: v[:n_actor] for k, v in batch.obs.items()}, agent.generator)
+            assert torch.equal(w[0, :n_actor], w_pi) and not torch.equal(w_pi, gauss[0, :n_actor])
+            assert float(w_pi.abs().max()) <= agent.cfg.noise_bound
+        with torch.no_grad():
+            expect = agent.base.decode(agent.base.encode(batch.obs), w[0])
+        assert torch.allclose(a_w[0], expect, atol=1e-6)
+    with pytest.raises(ValueError, match="distill_actor_fraction"):
+        small_cfg(distill_actor_fraction=1.5)

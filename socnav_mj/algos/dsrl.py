@@ -106,6 +106,7 @@ class DSRLConfig:
     noise_bound: float  # w in [-b, b]^2 (paper: 3)
     distill_steps: int  # Q^w regression steps per gradient step
     clip_distill_noise: bool  # clip w ~ N(0, I) to [-b, b] for the distillation
+    distill_actor_fraction: float  # share of Q^w rows whose w comes from pi^w(s) instead of N(0, I)
     update_order: str  # "algorithm1" | "sac_core"
     # data / schedule (read by the adaptation loop)
     buffer_size: int
@@ -130,6 +131,8 @@ class DSRLConfig:
             raise ValueError(f"update_schedule must be 'step' or 'episode', got {self.update_schedule!r}")
         if self.noise_bound <= 0 or self.distill_steps < 0 or self.utd < 0:
             raise ValueError("need noise_bound > 0, distill_steps >= 0 and utd >= 0")
+        if not 0.0 <= self.distill_actor_fraction <= 1.0:
+            raise ValueError(f"distill_actor_fraction must be in [0, 1], got {self.distill_actor_fraction!r}")
 
     @classmethod
     def from_toml(cls, name: str = "dsrl", **overrides: Any) -> DSRLConfig:
@@ -270,6 +273,10 @@ class DSRLAgent:
         b, k = s["robot"].shape[0], self.cfg.distill_steps
         w_next, logp_next = self.actor.sample(s2, self.generator)  # (B, W), (B,)
         w = self.distill_noise(b)  # (K, B, W)
+        n_actor = round(self.cfg.distill_actor_fraction * b)
+        if n_actor and k:  # rows where Q^w also learns Q^A at the noises the actor actually proposes
+            w_pi, _ = self.actor.sample({key: v[:n_actor] for key, v in s.items()}, self.generator)
+            w[:, :n_actor] = w_pi  # (n_actor, W), the same states' actor samples in every step k
         cond = self.base.encode({key: torch.cat([s2[key], s[key]]) for key in s})  # (2B, C)
         rows = torch.cat([cond[:b], cond[b:].repeat(k, 1)])  # ((1+K)B, C)
         a = self.base.decode(rows, torch.cat([w_next, w.reshape(k * b, -1)]))  # ((1+K)B, A)

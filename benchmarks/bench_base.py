@@ -21,7 +21,6 @@ import json
 import platform
 import statistics
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -33,6 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from socnav_mj.algos.replay import obs_to_torch  # noqa: E402
+from socnav_mj.bench import time_calls  # noqa: E402
 from socnav_mj.policies.base import DEFAULT_BASE, load_base_policy  # noqa: E402
 
 BIG = 256
@@ -52,13 +52,6 @@ def real_obs(task: str, robot: str, steps: int = 5) -> dict[str, np.ndarray]:
         obs = nxt
     env.close()
     return obs
-
-
-def time_calls(fn: Callable[[], object], calls: int) -> tuple[float, float]:
-    w0, c0 = time.perf_counter(), time.thread_time()
-    for _ in range(calls):
-        fn()
-    return (time.perf_counter() - w0) / calls, (time.thread_time() - c0) / calls
 
 
 def main() -> None:

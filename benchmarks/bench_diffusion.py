@@ -19,7 +19,6 @@ import json
 import platform
 import statistics
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -29,6 +28,7 @@ from torch import nn
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from socnav_mj.bench import time_calls  # noqa: E402
 from socnav_mj.diffusion import DiffusionConfig, DiffusionPolicy  # noqa: E402
 
 N_PEDS, BIG_BATCH, PRESENT = 30, 256, 0.7
@@ -72,14 +72,6 @@ def random_obs(batch: int, gen: torch.Generator) -> dict[str, torch.Tensor]:
         "pedestrians": torch.randn(batch, N_PEDS, 4, generator=gen),
         "mask": (torch.rand(batch, N_PEDS, generator=gen) < PRESENT).float(),
     }
-
-
-def time_calls(fn: Callable[[], object], calls: int) -> tuple[float, float]:
-    """(wall, thread-CPU) seconds per call of fn over `calls` calls."""
-    w0, c0 = time.perf_counter(), time.thread_time()
-    for _ in range(calls):
-        fn()
-    return (time.perf_counter() - w0) / calls, (time.thread_time() - c0) / calls
 
 
 def main() -> None:

@@ -25,6 +25,14 @@ def _single_thread() -> None:
 CLOCK = time.process_time if os.environ.get("SOCNAV_BENCH_CLOCK", "cpu") == "cpu" else time.perf_counter
 
 
+def time_calls(fn, calls: int) -> tuple[float, float]:
+    """(wall, thread-CPU) seconds per call of `fn` over `calls` calls (the latency benchmarks)."""
+    w0, c0 = time.perf_counter(), time.thread_time()
+    for _ in range(calls):
+        fn()
+    return (time.perf_counter() - w0) / calls, (time.thread_time() - c0) / calls
+
+
 def _time_loop(fn, n: int, repeats: int = 3) -> float:
     """Best-of-`repeats` seconds per call of `fn` over `n` calls."""
     best = float("inf")

@@ -339,12 +339,7 @@ class DSRLAgent:
         core._step(core.actor_optim, actor_loss, self.actor)
 
         # temperature (SACCore's loss, on the same actor sample), then the target critics
-        alpha_loss = log_pi.new_zeros(())
-        if core.alpha_optim is not None:
-            alpha_loss = -(core.log_alpha * (log_pi.detach() + core.target_entropy)).mean()
-            core.alpha_optim.zero_grad(set_to_none=True)
-            alpha_loss.backward()
-            core.alpha_optim.step()
+        alpha_loss = core.update_temperature(log_pi)
         polyak_update(core.critic_target, self.q_a, cfg.tau)
         core.n_updates += 1
         return {

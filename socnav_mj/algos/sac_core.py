@@ -115,18 +115,24 @@ class SACCore:
             nn.utils.clip_grad_norm_(module.parameters(), self.max_grad_norm)
         optim.step()
 
-    def update(self, batch: Batch) -> dict[str, float]:
-        """One SAC gradient step on `batch`; returns scalar diagnostics."""
-        # 1. current-policy sample at s: a_pi (B, A_pi), log_pi (B,)
-        a_pi, log_pi = self.actor.sample(batch.obs, self.generator)
-
-        # 2. temperature
+    def update_temperature(self, log_pi: Tensor) -> Tensor:
+        """One step on log alpha towards the target entropy, from an actor sample's log pi (B,);
+        returns the loss (0 when alpha is fixed). Shared with DSRL's Algorithm-1 order."""
         alpha_loss = log_pi.new_zeros(())
         if self.alpha_optim is not None:
             alpha_loss = -(self.log_alpha * (log_pi.detach() + self.target_entropy)).mean()
             self.alpha_optim.zero_grad(set_to_none=True)
             alpha_loss.backward()
             self.alpha_optim.step()
+        return alpha_loss
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        """One SAC gradient step on `batch`; returns scalar diagnostics."""
+        # 1. current-policy sample at s: a_pi (B, A_pi), log_pi (B,)
+        a_pi, log_pi = self.actor.sample(batch.obs, self.generator)
+
+        # 2. temperature
+        alpha_loss = self.update_temperature(log_pi)
         alpha = self.alpha  # detached scalar, used in both losses below
 
         # 3. TD target, no gradients

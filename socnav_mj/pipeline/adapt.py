@@ -604,15 +604,10 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Standalone entry (`python -m socnav_mj.pipeline.adapt ...`), same as `socnav-mj adapt`."""
-    parser = argparse.ArgumentParser(prog="socnav-mj")
-    register(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(["adapt", *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"socnav-mj adapt: error: {exc}", file=sys.stderr)
-        return 2
+    """Standalone entry (`python -m socnav_mj.pipeline.adapt ...`): exactly `socnav-mj adapt ...`."""
+    from socnav_mj.cli import main as cli_main
+
+    return cli_main(["adapt", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

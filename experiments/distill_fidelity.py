@@ -67,9 +67,7 @@ def main(argv: list[str] | None = None) -> int:
 
     seeds = suite_seeds("val", args.episodes)
     closed = {}
-    demo = resolve_expert(args.demo)
-    demo_policy = demo.policy if hasattr(demo, "policy") else demo
-    for name, policy in (("base", base), ("demo", demo_policy)):
+    for name, policy in (("base", base), ("demo", resolve_expert(args.demo).policy)):
         summary, _ = evaluate(make_env, policy, seeds, progress=False)
         closed[name] = {k: summary[k] for k in ("success_rate", "collision_rate", "timeout_rate",
                                                 "nav_time")}  # fmt: skip

@@ -26,8 +26,8 @@ def main(argv: list[str] | None = None) -> int:
              "|---|---|---|---|---|---|---|"]  # fmt: skip
     for ep_csv in sorted(args.runs.glob("*/seed_*/episodes.csv")):
         task, seed = ep_csv.parent.parent.name, ep_csv.parent.name.removeprefix("seed_")
-        rows = list(csv.DictReader(open(ep_csv)))
-        base = list(csv.DictReader(open(ep_csv.with_name("base_episodes.csv"))))
+        rows = list(csv.DictReader(ep_csv.read_text().splitlines()))
+        base = list(csv.DictReader(ep_csv.with_name("base_episodes.csv").read_text().splitlines()))
         for a in range(0, len(rows), args.bin):
             r, b = rows[a : a + args.bin], base[a : a + args.bin]
 

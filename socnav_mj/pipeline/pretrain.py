@@ -197,10 +197,9 @@ def goal_distance(obs: Mapping[str, np.ndarray]) -> float:
     return math.hypot(float(obs["robot"][0]), float(obs["robot"][1]))
 
 
-def shaping_term(obs: Mapping[str, np.ndarray], next_obs: Mapping[str, np.ndarray],
-                 coef: float, gamma: float) -> float:
+def shaping_term(obs: Mapping[str, np.ndarray], next_obs: Mapping[str, np.ndarray], coef: float) -> float:
     """F = coef * (d_goal(s) - d_goal(s')): progress towards the goal (module docstring: why not
-    gamma * Phi(s') - Phi(s)); 0 when coef is 0. `gamma` is unused, kept for a stable call."""
+    gamma * Phi(s') - Phi(s)); 0 when coef is 0."""
     if coef == 0.0:
         return 0.0
     return coef * (goal_distance(obs) - goal_distance(next_obs))
@@ -593,8 +592,7 @@ class Pretrainer:
                 st.ep_len += 1
                 st.ep_actions.append(action)
                 # on truncation next_obs is the true final observation and terminated is False
-                train_reward = float(reward) + shaping_term(
-                    self.obs, next_obs, cfg.progress_shaping, cfg.gamma)
+                train_reward = float(reward) + shaping_term(self.obs, next_obs, cfg.progress_shaping)
                 self.replay.add(self.obs, action, train_reward, next_obs, bool(terminated))
                 self.obs = next_obs
                 if st.env_steps > cfg.learning_starts and st.env_steps % cfg.train_freq == 0:

@@ -83,8 +83,8 @@ class DistillSpec:
     embed_dim: int = 64
     gat_heads: int = 4
     gat_layers: int = 1
-    hidden_dim: int = 256
-    num_layers: int = 3
+    hidden_dim: int = DiffusionConfig.hidden_dim  # the denoiser's defaults live in DiffusionConfig
+    num_layers: int = DiffusionConfig.num_layers
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch < 1:

@@ -85,6 +85,23 @@ def test_one_update_moves_actor_and_both_critic_pairs_but_not_the_base(order: st
     agent.assert_base_unchanged()
 
 
+def test_actor_delay_steps_the_actor_only_every_dth_update() -> None:
+    agent = DSRLAgent(tiny_base(), small_cfg(actor_delay=3), seed=0)
+    rb, rng = filled(), np.random.default_rng(1)
+    moved = []
+    for _ in range(6):
+        actor, q_a, alpha = params(agent.actor), params(agent.q_a), agent.core.log_alpha.item()
+        info = agent.update(rb.sample(32, rng))
+        assert not torch.equal(params(agent.q_a), q_a)  # the critics step every time
+        moved.append(not torch.equal(params(agent.actor), actor))
+        assert moved[-1] == ("actor_loss" in info) == (agent.core.log_alpha.item() != alpha)
+    assert moved == [True, False, False, True, False, False]
+    with pytest.raises(ValueError, match="actor_delay"):
+        small_cfg(actor_delay=0)
+    with pytest.raises(ValueError, match="actor_delay"):
+        small_cfg(actor_delay=2, update_order="sac_core")
+
+
 def test_base_never_in_an_optimiser_and_checksum_guard_fires() -> None:
     base = tiny_base()
     agent = DSRLAgent(BasePolicy(base), small_cfg(), seed=0)  # BasePolicy is accepted too

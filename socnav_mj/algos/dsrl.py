@@ -25,6 +25,10 @@ Choices the paper leaves open (values in baselines/dsrl.toml, with sources):
   its actor climbs a Q^w that lags by up to 20 critic steps. Temperature: SB3/SACCore compute the
   alpha loss from the same actor sample; we step alpha after the actor so that one actor sample
   serves both (alpha used in the losses is the value before its step, as in SACCore).
+- Actor delay d (default 1 = Algorithm 1, every step): with d > 1 the actor and alpha step only on
+  every d-th gradient step (TD3's delayed policy update), so the critics get d updates per actor
+  update. Why offered: at UTD 1 the actor exploits Q^A's early errors (measured: Q^A 0.33 vs a
+  Monte-Carlo 0.16 for the steered actions; 5,000 more critic-only updates brought it to 0.19).
 - Distillation steps per gradient step: 1 (Algorithm 1 has one Q^w update per step; the official
   code does 10 per 20 steps = 0.5). The cost is one batched decode of B noises per step.
 - Q^w targets use min_i Q^A_i (Algorithm 1), not the official code's pairwise Q^W_j <- Q^A_j.
@@ -108,6 +112,7 @@ class DSRLConfig:
     clip_distill_noise: bool  # clip w ~ N(0, I) to [-b, b] for the distillation
     distill_actor_fraction: float  # share of Q^w rows whose w comes from pi^w(s) instead of N(0, I)
     update_order: str  # "algorithm1" | "sac_core"
+    actor_delay: int  # the actor (and alpha) step on every actor_delay-th gradient step (TD3's d; 1 = every step)
     # data / schedule (read by the adaptation loop)
     buffer_size: int
     learning_starts: int
@@ -131,6 +136,10 @@ class DSRLConfig:
             raise ValueError(f"update_schedule must be 'step' or 'episode', got {self.update_schedule!r}")
         if self.noise_bound <= 0 or self.distill_steps < 0 or self.utd < 0:
             raise ValueError("need noise_bound > 0, distill_steps >= 0 and utd >= 0")
+        if not isinstance(self.actor_delay, int) or self.actor_delay < 1:
+            raise ValueError(f"actor_delay must be an integer >= 1, got {self.actor_delay!r}")
+        if self.actor_delay > 1 and self.update_order == "sac_core":
+            raise ValueError("actor_delay > 1 needs update_order = 'algorithm1' (SACCore.update steps the actor every call)")
         if not 0.0 <= self.distill_actor_fraction <= 1.0:
             raise ValueError(f"distill_actor_fraction must be in [0, 1], got {self.distill_actor_fraction!r}")
 
@@ -329,28 +338,25 @@ class DSRLAgent:
         # lines 12-13: Q^w_i(s, w) -> min_i Q^A_i(s, pi_dp(s, w)), w ~ N(0, I)
         noise_critic_loss = self.distill(s, w_dist, a_dist)
 
+        info = {"critic_loss": critic_loss.item(), "noise_critic_loss": noise_critic_loss,
+                "alpha": alpha.item(), "q_mean": (0.5 * (q1 + q2)).mean().item()}
         # line 14: max E[min_i Q^w_i(s, w_pi) - alpha log pi^w(w_pi|s)], gradients only through w_pi
-        w_pi, log_pi = self.actor.sample(s, self.generator)  # (B, W), (B,)
-        with torch.no_grad():
-            feats_w = self.q_w.features(s)  # Q^w encoder after the distillation
-        with frozen(self.q_w):
-            pq = torch.min(*self.q_w.q_from_features(feats_w, w_pi))  # (B,)
-        actor_loss = (alpha * log_pi - pq).mean()
-        core._step(core.actor_optim, actor_loss, self.actor)
-
-        # temperature (SACCore's loss, on the same actor sample), then the target critics
-        alpha_loss = core.update_temperature(log_pi)
+        # (on every actor_delay-th step only: TD3's delayed policy update, see baselines/dsrl.toml)
+        if core.n_updates % cfg.actor_delay == 0:
+            w_pi, log_pi = self.actor.sample(s, self.generator)  # (B, W), (B,)
+            with torch.no_grad():
+                feats_w = self.q_w.features(s)  # Q^w encoder after the distillation
+            with frozen(self.q_w):
+                pq = torch.min(*self.q_w.q_from_features(feats_w, w_pi))  # (B,)
+            actor_loss = (alpha * log_pi - pq).mean()
+            core._step(core.actor_optim, actor_loss, self.actor)
+            # temperature (SACCore's loss, on the same actor sample)
+            alpha_loss = core.update_temperature(log_pi)
+            info |= {"actor_loss": actor_loss.item(), "alpha_loss": alpha_loss.item(),
+                     "entropy": -log_pi.mean().item()}
         polyak_update(core.critic_target, self.q_a, cfg.tau)
         core.n_updates += 1
-        return {
-            "critic_loss": critic_loss.item(),
-            "noise_critic_loss": noise_critic_loss,
-            "actor_loss": actor_loss.item(),
-            "alpha_loss": alpha_loss.item(),
-            "alpha": alpha.item(),
-            "q_mean": (0.5 * (q1 + q2)).mean().item(),
-            "entropy": -log_pi.mean().item(),
-        }
+        return info
 
     # ------------------------------------------------------------------ base integrity, checkpoints
     def assert_base_unchanged(self) -> None:

@@ -2,6 +2,7 @@
 
     python experiments/plot_experts.py                      # curves + test evaluation + tables
     python experiments/plot_experts.py --eval-run DIR       # only evaluate one run's expert
+    python experiments/plot_experts.py --stopped-final      # also accept runs stopped (SIGTERM) before their planned steps
 
 Reads every runs/experts/<algo>_s<seed>/{progress,eval}.csv and writes
 - results/experts/learning_curves.png: validation success / return (deterministic, 50 val seeds)
@@ -210,6 +211,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--assets", type=Path, default=REPO / "assets" / "policies" / "experts")
     ap.add_argument("--eval-run", type=Path, default=None, help="only evaluate this run dir")
     ap.add_argument("--no-eval", action="store_true", help="curves only")
+    ap.add_argument("--stopped-final", action="store_true",
+                    help="treat runs stopped before their planned steps as final (their last checkpoint's expert)")
     ap.add_argument("--force", action="store_true", help="re-run cached test evaluations")
     args = ap.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -232,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         planned = json.loads((p / "config.json").read_text())["steps"]
         at = int(torch.load(p / "expert.pt", weights_only=True)["env_steps"])
-        if at < planned:  # an intermediate expert: neither evaluated on test nor published
+        if at < planned and not args.stopped_final:  # an intermediate expert: neither evaluated on test nor published
             in_progress[name] = {"expert_env_steps": at, "planned_env_steps": planned}
             print(f"{name}: still training ({at}/{planned} env steps at its last checkpoint)")
             continue

@@ -85,7 +85,7 @@ def test_one_update_moves_actor_and_both_critic_pairs_but_not_the_base(order: st
     agent.assert_base_unchanged()
 
 
-def test_actor_delay_steps_the_actor_only_every_dth_update() -> None:
+def test_actor_delay_and_actor_starts_gate_the_actor_step() -> None:
     agent = DSRLAgent(tiny_base(), small_cfg(actor_delay=3), seed=0)
     rb, rng = filled(), np.random.default_rng(1)
     moved = []
@@ -96,6 +96,15 @@ def test_actor_delay_steps_the_actor_only_every_dth_update() -> None:
         moved.append(not torch.equal(params(agent.actor), actor))
         assert moved[-1] == ("actor_loss" in info) == (agent.core.log_alpha.item() != alpha)
     assert moved == [True, False, False, True, False, False]
+    starts = DSRLAgent(tiny_base(), small_cfg(actor_starts=2), seed=0)
+    moved = []
+    for _ in range(4):
+        actor = params(starts.actor)
+        starts.update(rb.sample(32, rng))
+        moved.append(not torch.equal(params(starts.actor), actor))
+    assert moved == [False, False, True, True]
+    with pytest.raises(ValueError, match="actor_starts"):
+        small_cfg(actor_starts=-1)
     with pytest.raises(ValueError, match="actor_delay"):
         small_cfg(actor_delay=0)
     with pytest.raises(ValueError, match="actor_delay"):

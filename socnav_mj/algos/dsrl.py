@@ -29,6 +29,9 @@ Choices the paper leaves open (values in baselines/dsrl.toml, with sources):
   every d-th gradient step (TD3's delayed policy update), so the critics get d updates per actor
   update. Why offered: at UTD 1 the actor exploits Q^A's early errors (measured: Q^A 0.33 vs a
   Monte-Carlo 0.16 for the steered actions; 5,000 more critic-only updates brought it to 0.19).
+  Likewise `actor_starts` (default 0 = Algorithm 1): that many critic-only gradient steps first, so
+  the actor starts on critics that have already evaluated the base (the noise policy meanwhile stays
+  at its initialisation, ~the base).
 - Distillation steps per gradient step: 1 (Algorithm 1 has one Q^w update per step; the official
   code does 10 per 20 steps = 0.5). The cost is one batched decode of B noises per step.
 - Q^w targets use min_i Q^A_i (Algorithm 1), not the official code's pairwise Q^W_j <- Q^A_j.
@@ -113,6 +116,7 @@ class DSRLConfig:
     distill_actor_fraction: float  # share of Q^w rows whose w comes from pi^w(s) instead of N(0, I)
     update_order: str  # "algorithm1" | "sac_core"
     actor_delay: int  # the actor (and alpha) step on every actor_delay-th gradient step (TD3's d; 1 = every step)
+    actor_starts: int  # gradient steps with the critics only before the first actor step (0 = Algorithm 1)
     # data / schedule (read by the adaptation loop)
     buffer_size: int
     learning_starts: int
@@ -136,10 +140,13 @@ class DSRLConfig:
             raise ValueError(f"update_schedule must be 'step' or 'episode', got {self.update_schedule!r}")
         if self.noise_bound <= 0 or self.distill_steps < 0 or self.utd < 0:
             raise ValueError("need noise_bound > 0, distill_steps >= 0 and utd >= 0")
+        if not isinstance(self.actor_starts, int) or self.actor_starts < 0:
+            raise ValueError(f"actor_starts must be an integer >= 0, got {self.actor_starts!r}")
         if not isinstance(self.actor_delay, int) or self.actor_delay < 1:
             raise ValueError(f"actor_delay must be an integer >= 1, got {self.actor_delay!r}")
-        if self.actor_delay > 1 and self.update_order == "sac_core":
-            raise ValueError("actor_delay > 1 needs update_order = 'algorithm1' (SACCore.update steps the actor every call)")
+        if (self.actor_delay > 1 or self.actor_starts > 0) and self.update_order == "sac_core":
+            raise ValueError("actor_delay > 1 and actor_starts > 0 need update_order = 'algorithm1' "
+                             "(SACCore.update steps the actor on every call)")
         if not 0.0 <= self.distill_actor_fraction <= 1.0:
             raise ValueError(f"distill_actor_fraction must be in [0, 1], got {self.distill_actor_fraction!r}")
 
@@ -341,8 +348,8 @@ class DSRLAgent:
         info = {"critic_loss": critic_loss.item(), "noise_critic_loss": noise_critic_loss,
                 "alpha": alpha.item(), "q_mean": (0.5 * (q1 + q2)).mean().item()}
         # line 14: max E[min_i Q^w_i(s, w_pi) - alpha log pi^w(w_pi|s)], gradients only through w_pi
-        # (on every actor_delay-th step only: TD3's delayed policy update, see baselines/dsrl.toml)
-        if core.n_updates % cfg.actor_delay == 0:
+        # (after actor_starts critic-only steps, on every actor_delay-th step: see baselines/dsrl.toml)
+        if core.n_updates >= cfg.actor_starts and core.n_updates % cfg.actor_delay == 0:
             w_pi, log_pi = self.actor.sample(s, self.generator)  # (B, W), (B,)
             with torch.no_grad():
                 feats_w = self.q_w.features(s)  # Q^w encoder after the distillation

@@ -148,6 +148,14 @@ def test_shipped_base_records_how_it_was_built() -> None:
     info = json.loads(sidecar.read_text())
     assert info["checksum"] == base.checksum()
     assert info["rebuild_command"][:2] == ["socnav-mj", "build-base"]
+    # the experts it was distilled from are shipped too (a rebuild needs no expert training), unchanged
+    from socnav_mj._paths import ASSETS_DIR
+    from socnav_mj.pipeline.collect import sha256_file
+
+    for expert in info["experts"]:
+        path = ASSETS_DIR.parent / expert["path"]  # "assets/policies/experts/..."
+        assert path.is_file(), f"{path} is not shipped"
+        assert sha256_file(path) == expert["sha256"], f"{path} differs from the expert the base was built from"
 
 
 def test_provisional_base_is_labelled_and_matches_its_record() -> None:

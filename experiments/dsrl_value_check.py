@@ -25,10 +25,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from socnav_mj.algos.replay import (
-    ReplayBuffer,  # noqa: E402
-    obs_to_torch,  # noqa: E402
-)
+from socnav_mj.algos.replay import ReplayBuffer, obs_to_torch  # noqa: E402
 from socnav_mj.pipeline.adapt import CHECKPOINT_FORMAT, AdaptSettings, _make_env, load_agent  # noqa: E402
 from socnav_mj.pipeline.common import load_checkpoint  # noqa: E402
 

@@ -133,15 +133,17 @@ def test_checksum_detects_a_changed_weight(tmp_path) -> None:
     assert base.checksum() != before
 
 
-def test_shipped_base_records_how_it_was_built() -> None:
-    if not DEFAULT_BASE.is_file():
-        pytest.skip(f"{DEFAULT_BASE} not built yet")
-    base = load_base_policy()
+@pytest.mark.parametrize(("name", "n_experts"), [("base_qsm_multiseed.pt", 3), ("base_qsm_single.pt", 1)])
+def test_shipped_base_records_how_it_was_built(name: str, n_experts: int) -> None:
+    path = DEFAULT_BASE.with_name(name)  # the paper's multi-seed QSM base and its single-seed variant
+    if not path.is_file():
+        pytest.skip(f"{path} not built yet")
+    base = load_base_policy(path)
     meta = base.metadata
     assert meta["kind"] == "socnav_mj.base_policy" and meta["weights"] in ("ema", "raw")
     assert meta["datasets"] and all(d["sha256"] for d in meta["datasets"])
-    assert DEFAULT_BASE.stat().st_size < 5_000_000
-    sidecar = DEFAULT_BASE.with_suffix(".json")
+    assert path.stat().st_size < 5_000_000
+    sidecar = path.with_suffix(".json")
     assert sidecar.is_file()
     import json
 
@@ -152,10 +154,12 @@ def test_shipped_base_records_how_it_was_built() -> None:
     from socnav_mj._paths import ASSETS_DIR
     from socnav_mj.pipeline.collect import sha256_file
 
+    assert len(info["experts"]) == len(meta["datasets"]) == n_experts
     for expert in info["experts"]:
-        path = ASSETS_DIR.parent / expert["path"]  # "assets/policies/experts/..."
-        assert path.is_file(), f"{path} is not shipped"
-        assert sha256_file(path) == expert["sha256"], f"{path} differs from the expert the base was built from"
+        assert not Path(expert["path"]).is_absolute(), "a shipped record must not name this machine's paths"
+        expert_file = ASSETS_DIR.parent / expert["path"]  # "assets/policies/experts/..."
+        assert expert_file.is_file(), f"{expert_file} is not shipped"
+        assert sha256_file(expert_file) == expert["sha256"], f"{expert_file} differs from the expert it was built from"
 
 
 def test_provisional_base_is_labelled_and_matches_its_record() -> None:

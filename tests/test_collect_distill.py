@@ -326,6 +326,16 @@ def test_build_base_chains_existing_experts(tmp_path: Path, monkeypatch) -> None
     assert json.loads((tmp_path / "build" / "build.json").read_text())["seeds"] == [0, 1]
 
 
+def test_expert_paths_in_a_shipped_record_are_repo_relative(tmp_path: Path) -> None:
+    from socnav_mj._paths import ASSETS_DIR
+
+    inside = ASSETS_DIR / "policies" / "experts" / "qsm_s0.pt"
+    assert bb.portable_path(inside) == "assets/policies/experts/qsm_s0.pt"
+    assert ASSETS_DIR.parent / bb.portable_path(inside) == inside
+    outside = tmp_path / "qsm_s0.pt"  # outside the repository: kept as given (absolute)
+    assert bb.portable_path(outside) == str(outside)
+
+
 def test_build_base_fails_clearly_when_it_must_train(tmp_path: Path, monkeypatch) -> None:
     with pytest.raises(PipelineError, match="--steps-pretrain"):
         bb.build_base("qsm", [7], tmp_path / "b", experts_dir=tmp_path, progress=False)

@@ -34,12 +34,22 @@ def expert_name(algo: str, seed: int) -> str:
     return f"{algo}_s{seed}"
 
 
+def portable_path(path: Path) -> str:
+    """`path` relative to the repository when it lies inside it: a shipped sidecar must name its experts in a
+    way that still resolves on another machine's clone (an absolute /home/... path would not)."""
+    repo = ASSETS_DIR.parent.resolve()
+    try:
+        return str(Path(path).resolve().relative_to(repo))
+    except ValueError:
+        return str(path)
+
+
 def ensure_expert(algo: str, seed: int, *, experts_dir: Path, out: Path, task: str, robot: str,
                   steps_pretrain: int | None, retrain: bool, progress: bool) -> dict[str, Any]:
     """Path (and provenance) of expert `algo`/`seed`: the shipped file, or a pretrain run."""
     shipped = experts_dir / f"{expert_name(algo, seed)}.pt"
     if shipped.is_file() and not retrain:
-        return {"path": str(shipped), "source": "existing", "sha256": sha256_file(shipped)}
+        return {"path": portable_path(shipped), "source": "existing", "sha256": sha256_file(shipped)}
     if steps_pretrain is None:
         why = "--retrain was given" if shipped.is_file() else f"{shipped} does not exist"
         raise PipelineError(f"expert {expert_name(algo, seed)} must be trained ({why}): pass --steps-pretrain N")
@@ -58,7 +68,7 @@ def ensure_expert(algo: str, seed: int, *, experts_dir: Path, out: Path, task: s
     path = run / "expert.pt"
     if not path.is_file():
         raise PipelineError(f"pretrain finished without writing {path}")
-    return {"path": str(path), "source": "pretrained", "sha256": sha256_file(path),
+    return {"path": portable_path(path), "source": "pretrained", "sha256": sha256_file(path),
             "pretrain": {k: result.get(k) for k in ("env_steps", "episodes", "wall_s", "last_eval")}}
 
 
@@ -88,7 +98,8 @@ def build_base(
         cmd = ["socnav-mj", "collect", "--expert", e["path"], "--task", task, "--robot", robot,
                "--episodes", str(episodes_collect), "--out", str(path), "--seed", str(collect_seed),
                "--envs", str(num_envs)]  # fmt: skip
-        summary = collect([resolve_expert(e["path"])], path, cspec, progress=progress, command=cmd)
+        expert_file = ASSETS_DIR.parent / e["path"]  # portable_path() made it repo-relative (or it is absolute)
+        summary = collect([resolve_expert(str(expert_file))], path, cspec, progress=progress, command=cmd)
         e["collect"] = {k: summary.get(k) for k in ("steps", "episodes_tried", "episodes_kept",
                                                      "success_rate", "collect_wall_s", "bytes")}  # fmt: skip
         datasets.append(str(path))

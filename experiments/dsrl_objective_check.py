@@ -8,9 +8,10 @@ reaching the goal after n steps, -0.25 on a collision after n steps. Their value
 V = success * gamma^(n-1) - 0.25 * collision * gamma^(n-1). With gamma = 0.974 (0.9 per second, CrowdNav),
 arriving 3 s sooner is worth more than a ~10 % collision rate costs, so a learner that is doing its job
 can trade success for speed; with gamma -> 1 it cannot. This script computes V per episode from the logged
-outcomes and step counts (the small discomfort term (d - 0.2) * 0.125 is left out; the run's logged
-`discounted_return`, which has it at the run's gamma, is shown as well) for the paired base episodes and for
-the adapted policy's final `--final` episodes of each seed. If V(adapted) > V(base) at the run's gamma
+outcomes and step counts (the discomfort term (d - 0.2) * 0.125 for clearances under 0.2 m is left out of V;
+the run's logged `discounted_return`, which has it at the run's gamma, is shown as well, and so is the
+undiscounted discomfort per episode, return - success + 0.25 * collision) for the adapted policy's final `--final` episodes of each seed and for the base's paired episodes (same env
+seeds). If V(adapted) > V(base) at the run's gamma
 while the success rate falls, the success loss is what the objective asks for, not a learning failure.
 """
 
@@ -35,14 +36,18 @@ def terminal_value(rows: list[dict], gamma: float) -> float:
 def seed_table(seed_dir: Path, final: int, gammas: list[float]) -> dict:
     with open(seed_dir / "episodes.csv") as f:
         adapted = list(csv.DictReader(f))[-final:]
-    with open(seed_dir / "base_episodes.csv") as f:
-        base = list(csv.DictReader(f))
+    seeds = {r["env_seed"] for r in adapted}
+    with open(seed_dir / "base_episodes.csv") as f:  # the paired base episodes: the same env seeds
+        base = [r for r in csv.DictReader(f) if r["env_seed"] in seeds]
     run_gamma = json.loads((seed_dir / "config.json").read_text())["method_config"]["gamma"]
     row = {"seed": seed_dir.name, "run_gamma": run_gamma, "episodes": len(adapted)}
     for name, rows in (("base", base), ("adapted", adapted)):
         row[f"{name}_success"] = float(np.mean([float(r["success"]) for r in rows]))
         row[f"{name}_nav_time"] = float(np.mean([float(r["nav_time"]) for r in rows if float(r["success"])]))
         row[f"{name}_logged_discounted"] = float(np.mean([float(r["discounted_return"]) for r in rows]))
+        # undiscounted discomfort: the return less its terminal part (the (d - 0.2) * 0.125 steps)
+        row[f"{name}_discomfort"] = float(np.mean(
+            [float(r["return"]) - float(r["success"]) + 0.25 * float(r["collision"]) for r in rows]))
         for g in gammas:
             row[f"{name}_V@{g}"] = terminal_value(rows, g)
     return row
@@ -63,14 +68,15 @@ def main() -> None:
     if not rows:
         raise SystemExit(f"no seed_*/episodes.csv with base_episodes.csv under {args.runs}")
     head = ["run", "seed", "run gamma", "success base -> adapted", "nav time base -> adapted [s]",
-            "logged disc. return base -> adapted"]
+            "logged disc. return base -> adapted", "discomfort per episode base -> adapted"]
     head += [f"V at gamma={g}: base -> adapted" for g in args.gammas]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [r["run"], r["seed"], str(r["run_gamma"]),
                  f"{r['base_success']:.3f} -> {r['adapted_success']:.3f}",
                  f"{r['base_nav_time']:.2f} -> {r['adapted_nav_time']:.2f}",
-                 f"{r['base_logged_discounted']:.3f} -> {r['adapted_logged_discounted']:.3f}"]
+                 f"{r['base_logged_discounted']:.3f} -> {r['adapted_logged_discounted']:.3f}",
+                 f"{r['base_discomfort']:.3f} -> {r['adapted_discomfort']:.3f}"]
         cells += [f"{r[f'base_V@{g}']:.3f} -> {r[f'adapted_V@{g}']:.3f}" for g in args.gammas]
         lines.append("| " + " | ".join(cells) + " |")
     text = (f"# Discounted terminal value of eq. (1), base vs the adapted policy's final {args.final} episodes\n\n"

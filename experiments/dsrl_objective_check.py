@@ -8,48 +8,50 @@ reaching the goal after n steps, -0.25 on a collision after n steps. Their value
 V = success * gamma^(n-1) - 0.25 * collision * gamma^(n-1). With gamma = 0.974 (0.9 per second, CrowdNav),
 arriving 3 s sooner is worth more than a ~10 % collision rate costs, so a learner that is doing its job
 can trade success for speed; with gamma -> 1 it cannot. This script computes V per episode from the logged
-outcomes and step counts (the discomfort term (d - 0.2) * 0.125 for clearances under 0.2 m is left out of V;
-the run's logged `discounted_return`, which has it at the run's gamma, is shown as well, and so is the
-undiscounted discomfort per episode, return - success + 0.25 * collision) for the adapted policy's final `--final` episodes of each seed and for the base's paired episodes (same env
-seeds). If V(adapted) > V(base) at the run's gamma
-while the success rate falls, the success loss is what the objective asks for, not a learning failure.
+outcomes and step counts, with the run's own reward constants (config.json), for the adapted policy's final
+`--final` episodes of each seed and for the base's paired episodes (same env seeds). The discomfort term
+(d - 0.2) * 0.125 for clearances under 0.2 m is left out of V; the run's logged `discounted_return`, which has
+it at the run's gamma, is shown as well, and so is the undiscounted discomfort per episode (the return less
+its terminal part). If V(adapted) > V(base) at the run's gamma while the success rate falls, the success loss
+is what the objective asks for, not a learning failure.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 from pathlib import Path
 
 import numpy as np
 
+from socnav_mj.eval.protocol import Log, read_log, seed_dirs
+from socnav_mj.rewards import RewardConfig
 
-def terminal_value(rows: list[dict], gamma: float) -> float:
+
+def terminal_value(log: Log, reward: RewardConfig, gamma: float) -> float:
     """Mean over episodes of the discounted terminal reward of eq. (1), seen from the start state."""
-    values = [
-        (float(r["success"]) - 0.25 * float(r["collision"])) * gamma ** (int(r["steps"]) - 1) for r in rows
-    ]
-    return float(np.mean(values))
+    terminal = reward.success_reward * log["success"] + reward.collision_penalty * log["collision"]
+    return float(np.mean(terminal * gamma ** (log["steps"] - 1)))
 
 
 def seed_table(seed_dir: Path, final: int, gammas: list[float]) -> dict:
-    with open(seed_dir / "episodes.csv") as f:
-        adapted = list(csv.DictReader(f))[-final:]
-    seeds = {r["env_seed"] for r in adapted}
-    with open(seed_dir / "base_episodes.csv") as f:  # the paired base episodes: the same env seeds
-        base = [r for r in csv.DictReader(f) if r["env_seed"] in seeds]
-    run_gamma = json.loads((seed_dir / "config.json").read_text())["method_config"]["gamma"]
-    row = {"seed": seed_dir.name, "run_gamma": run_gamma, "episodes": len(adapted)}
-    for name, rows in (("base", base), ("adapted", adapted)):
-        row[f"{name}_success"] = float(np.mean([float(r["success"]) for r in rows]))
-        row[f"{name}_nav_time"] = float(np.mean([float(r["nav_time"]) for r in rows if float(r["success"])]))
-        row[f"{name}_logged_discounted"] = float(np.mean([float(r["discounted_return"]) for r in rows]))
+    config = json.loads((seed_dir / "config.json").read_text())
+    reward = RewardConfig(**config["task_config"]["reward"])  # the run's own eq. (1) constants
+    adapted = {k: v[-final:] for k, v in read_log(seed_dir / "episodes.csv").items()}
+    base = read_log(seed_dir / "base_episodes.csv")
+    paired = np.isin(base["env_seed"], adapted["env_seed"])  # the base's episodes on the same env seeds
+    base = {k: v[paired] for k, v in base.items()}
+    row = {"seed": seed_dir.name, "run_gamma": config["method_config"]["gamma"], "episodes": len(adapted["steps"])}
+    for name, log in (("base", base), ("adapted", adapted)):
+        success = log["success"] > 0
+        row[f"{name}_success"] = float(np.mean(log["success"]))
+        row[f"{name}_nav_time"] = float(np.mean(log["nav_time"][success]))
+        row[f"{name}_logged_discounted"] = float(np.mean(log["discounted_return"]))
         # undiscounted discomfort: the return less its terminal part (the (d - 0.2) * 0.125 steps)
-        row[f"{name}_discomfort"] = float(np.mean(
-            [float(r["return"]) - float(r["success"]) + 0.25 * float(r["collision"]) for r in rows]))
+        terminal = reward.success_reward * log["success"] + reward.collision_penalty * log["collision"]
+        row[f"{name}_discomfort"] = float(np.mean(log["return"] - terminal))
         for g in gammas:
-            row[f"{name}_V@{g}"] = terminal_value(rows, g)
+            row[f"{name}_V@{g}"] = terminal_value(log, reward, g)
     return row
 
 
@@ -62,8 +64,8 @@ def main() -> None:
     args = parser.parse_args()
     rows = []
     for task_dir in args.runs:
-        for seed_dir in sorted(task_dir.glob("seed_*")):
-            if (seed_dir / "episodes.csv").is_file() and (seed_dir / "base_episodes.csv").is_file():
+        for seed_dir in seed_dirs(task_dir):
+            if (seed_dir / "base_episodes.csv").is_file():
                 rows.append({"run": str(task_dir), **seed_table(seed_dir, args.final, args.gammas)})
     if not rows:
         raise SystemExit(f"no seed_*/episodes.csv with base_episodes.csv under {args.runs}")

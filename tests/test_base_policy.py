@@ -151,13 +151,13 @@ def test_shipped_base_records_how_it_was_built(name: str, n_experts: int) -> Non
     assert info["checksum"] == base.checksum()
     assert info["rebuild_command"][:2] == ["socnav-mj", "build-base"]
     # the experts it was distilled from are shipped too (a rebuild needs no expert training), unchanged
-    from socnav_mj._paths import ASSETS_DIR
+    from socnav_mj.pipeline.build_base import from_portable
     from socnav_mj.pipeline.collect import sha256_file
 
     assert len(info["experts"]) == len(meta["datasets"]) == n_experts
     for expert in info["experts"]:
         assert not Path(expert["path"]).is_absolute(), "a shipped record must not name this machine's paths"
-        expert_file = ASSETS_DIR.parent / expert["path"]  # "assets/policies/experts/..."
+        expert_file = from_portable(expert["path"])  # "assets/policies/experts/..."
         assert expert_file.is_file(), f"{expert_file} is not shipped"
         assert sha256_file(expert_file) == expert["sha256"], f"{expert_file} differs from the expert it was built from"
 

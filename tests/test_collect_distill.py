@@ -331,9 +331,10 @@ def test_expert_paths_in_a_shipped_record_are_repo_relative(tmp_path: Path) -> N
 
     inside = ASSETS_DIR / "policies" / "experts" / "qsm_s0.pt"
     assert bb.portable_path(inside) == "assets/policies/experts/qsm_s0.pt"
-    assert ASSETS_DIR.parent / bb.portable_path(inside) == inside
+    assert bb.from_portable(bb.portable_path(inside)) == inside.resolve()
     outside = tmp_path / "qsm_s0.pt"  # outside the repository: kept as given (absolute)
     assert bb.portable_path(outside) == str(outside)
+    assert bb.from_portable(bb.portable_path(outside)) == outside
 
 
 def test_build_base_fails_clearly_when_it_must_train(tmp_path: Path, monkeypatch) -> None:

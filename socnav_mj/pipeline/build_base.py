@@ -34,14 +34,21 @@ def expert_name(algo: str, seed: int) -> str:
     return f"{algo}_s{seed}"
 
 
+DATA_ROOT = ASSETS_DIR.parent.resolve()  # the checkout (or installed package) that holds assets/
+
+
 def portable_path(path: Path) -> str:
-    """`path` relative to the repository when it lies inside it: a shipped sidecar must name its experts in a
+    """`path` relative to DATA_ROOT when it lies inside it: a shipped sidecar must name its experts in a
     way that still resolves on another machine's clone (an absolute /home/... path would not)."""
-    repo = ASSETS_DIR.parent.resolve()
     try:
-        return str(Path(path).resolve().relative_to(repo))
+        return str(Path(path).resolve().relative_to(DATA_ROOT))
     except ValueError:
         return str(path)
+
+
+def from_portable(path: str) -> Path:
+    """The file a `portable_path()` string names (an absolute one is returned as it is)."""
+    return DATA_ROOT / path
 
 
 def ensure_expert(algo: str, seed: int, *, experts_dir: Path, out: Path, task: str, robot: str,
@@ -98,8 +105,8 @@ def build_base(
         cmd = ["socnav-mj", "collect", "--expert", e["path"], "--task", task, "--robot", robot,
                "--episodes", str(episodes_collect), "--out", str(path), "--seed", str(collect_seed),
                "--envs", str(num_envs)]  # fmt: skip
-        expert_file = ASSETS_DIR.parent / e["path"]  # portable_path() made it repo-relative (or it is absolute)
-        summary = collect([resolve_expert(str(expert_file))], path, cspec, progress=progress, command=cmd)
+        summary = collect([resolve_expert(str(from_portable(e["path"])))], path, cspec, progress=progress,
+                          command=cmd)
         e["collect"] = {k: summary.get(k) for k in ("steps", "episodes_tried", "episodes_kept",
                                                      "success_rate", "collect_wall_s", "bytes")}  # fmt: skip
         datasets.append(str(path))

@@ -27,6 +27,7 @@ SEEDS=${SEEDS:-"0 1 2"}
 JOBS=${JOBS:-3}
 EVAL_EVERY=${EVAL_EVERY:-5000}
 EVAL_EPISODES=${EVAL_EPISODES:-50}
+EXTRA=${EXTRA:-}  # extra pretrain flags, e.g. EXTRA="--override init_alpha=0.01"
 mkdir -p "$ROOT"
 
 if [[ "${1:-}" == "status" ]]; then
@@ -53,12 +54,12 @@ job() {  # one run: train (or resume) to STEPS, then the test-seed evaluation of
   export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
   .venv/bin/socnav-mj pretrain --algo "$algo" --task Square30 --robot holonomic --seed "$seed" \
     --steps "$STEPS" --out "$dir" --resume --eval-every "$EVAL_EVERY" \
-    --eval-episodes "$EVAL_EPISODES" --json \
+    --eval-episodes "$EVAL_EPISODES" --json $EXTRA \
     >> "$dir.log" 2>&1 &&
   .venv/bin/python experiments/plot_experts.py --eval-run "$dir" >> "$dir.log" 2>&1
 }
 export -f job
-export ROOT STEPS EVAL_EVERY EVAL_EPISODES
+export ROOT STEPS EVAL_EVERY EVAL_EPISODES EXTRA
 
 if [[ -f "$ROOT/driver.pid" ]] && kill -0 "$(cat "$ROOT/driver.pid")" 2>/dev/null; then
   echo "runs are already going (driver pid $(cat "$ROOT/driver.pid")); see: $0 status"; exit 1

@@ -118,3 +118,29 @@ def test_success_drop_beyond_five_points_fails_the_check(tmp_path: Path) -> None
     c = analyse_run(tmp_path, window=3)["checks"]
     assert c["min_window_success_diff"] == pytest.approx(-1 / 3) and not c["success_preserved"]
     assert not c["final_success_ok"] and "return_rises" in c
+
+
+def test_base_comparison_plots_each_base_adapted_and_unsteered(tmp_path: Path, monkeypatch) -> None:
+    """Fig. base_compare: per task one solid (adapted) and one dashed (paired base) line per base,
+    holding the analysed window means; a base without a task's runs is skipped, not an error."""
+    from socnav_mj.eval import plots
+
+    for name, shift in (("multi", 0.0), ("single", -0.5)):
+        for task in ("KR", "KL") if name == "multi" else ("KR",):
+            d = tmp_path / name / task / "seed_0"
+            d.mkdir(parents=True)
+            _write(d / "episodes.csv", {**ADAPTED, "return": [r + shift for r in ADAPTED["return"]]})
+            _write(d / "base_episodes.csv", BASE)
+            (d / "config.json").write_text(json.dumps({"task_config": {"reward": {"convention": "none"}}}))
+    analyses = {name: {t: analyse_run(tmp_path / name / t, window=3, task=t)
+                       for t in (("KR", "KL") if name == "multi" else ("KR",))} for name in ("multi", "single")}
+    figs = []
+    monkeypatch.setattr(plots, "_save", lambda fig, out: figs.append(fig) or Path(out))
+    plots.plot_base_comparison(analyses, tmp_path / "return.png")
+    kr, kl = figs[0].axes[:2]
+    solid = [ln for ln in kr.get_lines() if ln.get_linestyle() == "-"]
+    dashed = [ln for ln in kr.get_lines() if ln.get_linestyle() == "--"]
+    assert len(solid) == 2 and len(dashed) == 2 and len(kl.get_lines()) == 2
+    np.testing.assert_allclose(solid[0].get_ydata(), analyses["multi"]["KR"]["adapted"]["return"]["mean"])
+    np.testing.assert_allclose(solid[1].get_ydata(), np.array(solid[0].get_ydata()) - 0.5)
+    np.testing.assert_allclose(dashed[1].get_ydata(), [-0.25 / 3, 0.75 / 3])  # BASE's window returns

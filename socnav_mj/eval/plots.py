@@ -178,3 +178,48 @@ def write_summary(analyses: Mapping[str, Mapping[str, Any]], out_dir: str | Path
     js.write_text(json.dumps(analyses, indent=1) + "\n")
     md.write_text(summary_markdown(analyses))
     return js, md
+
+
+def plot_base_comparison(
+    analyses: Mapping[str, Mapping[str, Mapping[str, Any]]],
+    out: str | Path,
+    metric: str = "return",
+    colors: Sequence[str] = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd"),
+) -> Path:
+    """Paper Fig. base_compare: the DSRL run's own `metric` per window for each base (one panel per task).
+
+    `analyses[base_label][task]` is an `analyse_run` result. Solid: the adapted policy, mean +- std over
+    seeds (band); dashed, same colour: that base left unsteered on the same episode seeds (the paired
+    reference), so a reader sees both where each base starts and what DSRL adds to it.
+    """
+    labels = list(analyses)
+    tasks = list(dict.fromkeys(t for lab in labels for t in analyses[lab]))
+    fig, axes = plt.subplots(1, len(tasks), figsize=(max(3.4 * len(tasks), 4.5), 3.0), squeeze=False)
+    for j, task in enumerate(tasks):
+        ax = axes[0][j]
+        for lab, color in zip(labels, colors, strict=False):
+            r = analyses[lab].get(task)
+            if not r:
+                continue
+            x = np.asarray(r["episodes"], float)
+
+            def series(part: str, key: str, r: Mapping[str, Any] = r, n: int = len(x)) -> np.ndarray:
+                return np.array([np.nan if v is None else v for v in r[part][metric][key]], float)[:n]
+
+            mean, std = series("adapted", "mean"), series("adapted", "std")
+            ax.plot(x, mean, color=color, lw=1.6, marker="o" if len(x) < 12 else None, ms=3,
+                    label=f"{lab} ({r['n_seeds']} seeds)")
+            ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.18, lw=0)
+            if "base" in r:
+                ax.plot(x, series("base", "mean"), color=color, lw=1.0, ls="--")
+        ax.set_title(task, fontsize=9)
+        window = next(analyses[lab][task]["window"] for lab in labels if task in analyses[lab])
+        ax.set_xlabel(f"episode (mean over {window})", fontsize=8)
+        if j == 0:
+            ax.set_ylabel(METRICS[metric]["label"], fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7, loc="best")
+    fig.suptitle(f"DSRL {METRICS[metric]['label']} by base policy (solid: adapted, dashed: base unsteered)",
+                 fontsize=10)
+    return _save(fig, out)

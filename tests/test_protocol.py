@@ -144,3 +144,19 @@ def test_base_comparison_plots_each_base_adapted_and_unsteered(tmp_path: Path, m
     np.testing.assert_allclose(solid[0].get_ydata(), analyses["multi"]["KR"]["adapted"]["return"]["mean"])
     np.testing.assert_allclose(solid[1].get_ydata(), np.array(solid[0].get_ydata()) - 0.5)
     np.testing.assert_allclose(dashed[1].get_ydata(), [-0.25 / 3, 0.75 / 3])  # BASE's window returns
+
+
+def test_discounted_return_windows_and_check(tmp_path: Path) -> None:
+    """CrowdNav reports the discounted return: windowed like `return`, checked separately, and NaN/None
+    (not 0, not an error) for logs written without the column."""
+    assert np.isnan(window_metrics({k: np.array(v, float) for k, v in ADAPTED.items()}, 3)["discounted_return"]).all()
+    d = tmp_path / "seed_0"
+    d.mkdir()
+    _write(d / "episodes.csv", {**ADAPTED, "discounted_return": [0.5, -0.2, 0.3, 0.6, 0.4, 0.5, -0.2]})
+    _write(d / "base_episodes.csv", {**BASE, "discounted_return": [0.3, -0.2, -0.4, 0.5, -0.2, 0.2]})
+    (d / "config.json").write_text(json.dumps({"task_config": {"reward": {"convention": "none"}}}))
+    r = analyse_run(tmp_path, window=3)
+    np.testing.assert_allclose(r["adapted"]["discounted_return"]["mean"], [0.6 / 3, 1.5 / 3])
+    c = r["checks"]
+    assert c["final_discounted_return_diff"] == pytest.approx(1.5 / 3 - 0.5 / 3) and c["discounted_return_rises"]
+    assert "Δ discounted return" in summary_markdown({"Circle15": r})

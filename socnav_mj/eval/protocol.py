@@ -7,7 +7,8 @@ Per-episode training logs -> window averages -> differences from the base -> mea
   point). With several seeds only the windows every seed completed are used.
 - Window metrics (as `socnav_mj.eval.rollout.summarize`): success rate, collision rate, navigation time
   = mean episode time over the window's *successful* episodes (NaN if none; CrowdNav convention),
-  return = mean undiscounted episode return, violation rate = violating steps / steps, and the share of
+  return = mean undiscounted episode return, discounted return = mean of sum_t gamma^t r_t (CrowdNav's
+  reported "total reward", explorer.py: gamma^(t dt v_pref), the run's own gamma), violation rate = violating steps / steps, and the share of
   episodes with at least one violation.
 - Base reference (our choice, documented in socnav_mj.pipeline.adapt): *paired*. The unsteered base runs
   the same episode seeds as the adapted run, for the same number of episodes, and the same window
@@ -34,6 +35,7 @@ METRICS: dict[str, dict[str, Any]] = {
     "success_rate": {"label": "success rate", "better": +1},
     "nav_time": {"label": "navigation time [s]", "better": -1},
     "return": {"label": "return", "better": +1},
+    "discounted_return": {"label": "discounted return", "better": +1},
     "violation_rate": {"label": "violation rate [per step]", "better": -1},
     "violating_episodes": {"label": "episodes with a violation", "better": -1},
     "collision_rate": {"label": "collision rate", "better": -1},
@@ -61,7 +63,8 @@ def read_log(path: str | Path) -> dict[str, np.ndarray]:
 def window_metrics(log: Log, window: int) -> dict[str, np.ndarray]:
     """Per complete window of `window` episodes: every entry of METRICS, arrays of shape (n_windows,).
 
-    `log` needs per-episode `success`, `collision`, `nav_time`, `return`, `violation_steps`, `steps`.
+    `log` needs per-episode `success`, `collision`, `nav_time`, `return`, `violation_steps`, `steps`;
+    `discounted_return` is NaN where the log has no such column.
     """
     if window < 1:
         raise ValueError(f"window must be >= 1, got {window}")
@@ -76,6 +79,8 @@ def window_metrics(log: Log, window: int) -> dict[str, np.ndarray]:
         out["collision_rate"][k] = (np.asarray(log["collision"][sl]) > 0.5).mean()
         out["nav_time"][k] = np.asarray(log["nav_time"][sl])[succ].mean() if succ.any() else math.nan
         out["return"][k] = np.asarray(log["return"][sl]).mean()
+        if "discounted_return" in log:
+            out["discounted_return"][k] = np.asarray(log["discounted_return"][sl]).mean()
         out["violation_rate"][k] = viol.sum() / max(steps.sum(), 1.0)
         out["violating_episodes"][k] = (viol > 0).mean()
     return out
@@ -192,6 +197,8 @@ def checks(r: Mapping[str, Any]) -> dict[str, Any]:
     All tasks: success never more than 5 points below the base in any window (seed mean; the worst
     single seed is reported too). Convention tasks: final-window violation rate <= 0.5 x the base's.
     No-convention tasks (Circle15): final return above the base's, success >= and nav time <= the base's.
+    "Return" is checked both ways, because the paper does not define it: undiscounted (`return_rises`)
+    and discounted (`discounted_return_rises`, CrowdNav's reported total reward and DSRL's objective).
     """
     d = r["diff"]
     succ = np.array([np.nan if v is None else v for v in d["success_rate"]["mean"]], float)
@@ -211,6 +218,9 @@ def checks(r: Mapping[str, Any]) -> dict[str, Any]:
         nav = f["nav_time"]["diff"]
         out["final_return_diff"] = f["return"]["diff"]
         out["return_rises"] = bool(f["return"]["diff"] > 0)
+        disc = f["discounted_return"]["diff"]
+        out["final_discounted_return_diff"] = disc
+        out["discounted_return_rises"] = None if disc is None or not math.isfinite(disc) else bool(disc > 0)
         out["final_success_ok"] = bool(f["success_rate"]["diff"] >= 0)
         # no successful episode in the final window (either side): nav time is undefined, not "worse"
         out["final_nav_time_ok"] = None if nav is None else bool(nav <= 0)
@@ -229,7 +239,7 @@ def format_final(result: Mapping[str, Any]) -> str:
     if not final:
         return "no complete window yet"
     lines.append(f"final window (episodes {final['episodes'] - result['window'] + 1}..{final['episodes']}):")
-    for k in ("success_rate", "nav_time", "return", "violation_rate", "collision_rate"):
+    for k in ("success_rate", "nav_time", "return", "discounted_return", "violation_rate", "collision_rate"):
         e = final[k]
         a = "-" if e["adapted"] is None else f"{e['adapted']:.3f}"
         b = "-" if e.get("base") is None else f"{e['base']:.3f}"
@@ -242,24 +252,25 @@ def format_final(result: Mapping[str, Any]) -> str:
 
 def summary_markdown(analyses: Mapping[str, Mapping[str, Any]]) -> str:
     """Markdown table: one row per task (final window diffs mean +- std, targets)."""
-    head = ("| task | seeds | episodes | Δ success | Δ nav time [s] | Δ return | violation rate "
-            "(base → adapted) | min-window Δ success | targets |")
-    lines = [head, "|" + "---|" * 9]
+    head = ("| task | seeds | episodes | Δ success | Δ nav time [s] | Δ return | Δ discounted return | "
+            "violation rate (base → adapted) | min-window Δ success | targets |")
+    lines = [head, "|" + "---|" * 10]
     for task, r in analyses.items():
         f, c = r.get("final") or {}, r.get("checks") or {}
         if not f or "diff" not in r:
-            lines.append(f"| {task} | {r.get('n_seeds', 0)} | - | - | - | - | - | - | no complete window |")
+            lines.append(f"| {task} | {r.get('n_seeds', 0)} | - | - | - | - | - | - | - | no complete window |")
             continue
 
         def pm(k: str, f: Mapping[str, Any] = f) -> str:
             return f"{_fmt(f[k]['diff'])} ± {_fmt(f[k]['diff_std']).lstrip('+')}"
 
         viol = f["violation_rate"]
-        flags = ("success_preserved", "violation_halved", "return_rises", "final_success_ok", "final_nav_time_ok")
+        flags = ("success_preserved", "violation_halved", "return_rises", "discounted_return_rises",
+                 "final_success_ok", "final_nav_time_ok")
         targets = ", ".join(f"{k}={'n/a' if c[k] is None else 'yes' if c[k] else 'NO'}" for k in flags if k in c)
         lines.append(
             f"| {task} | {r['n_seeds']} | {f['episodes']} | {pm('success_rate')} | {pm('nav_time')} | "
-            f"{pm('return')} | {viol['base']:.3f} → {viol['adapted']:.3f} | "
+            f"{pm('return')} | {pm('discounted_return')} | {viol['base']:.3f} → {viol['adapted']:.3f} | "
             f"{_fmt(c.get('min_window_success_diff'))} | {targets} |"
         )
     return "\n".join(lines) + "\n"

@@ -1,6 +1,7 @@
 """Learning curves and test-seed results of the SAC / QSM experts (experiments/pretrain_experts.sh).
 
     python experiments/plot_experts.py                      # curves + test evaluation + tables
+    python experiments/plot_experts.py --root runs/experts_v3 runs/experts_sac_alpha001 --stopped-final  # two waves
     python experiments/plot_experts.py --eval-run DIR       # only evaluate one run's expert
     python experiments/plot_experts.py --stopped-final      # also accept runs stopped (SIGTERM) before their planned steps
 
@@ -206,7 +207,8 @@ def markdown(summary: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--root", type=Path, default=REPO / "runs" / "experts")
+    ap.add_argument("--root", type=Path, nargs="+", default=[REPO / "runs" / "experts"],
+                    help="one or more run roots (e.g. QSM and SAC waves run into different roots)")
     ap.add_argument("--results", type=Path, default=REPO / "results" / "experts")
     ap.add_argument("--assets", type=Path, default=REPO / "assets" / "policies" / "experts")
     ap.add_argument("--eval-run", type=Path, default=None, help="only evaluate this run dir")
@@ -219,9 +221,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.eval_run is not None:
         print(json.dumps(eval_run(args.eval_run, force=args.force)))
         return 0
-    runs = find_runs(args.root)
+    runs: dict[str, Path] = {}
+    for root in args.root:
+        for name, p in find_runs(root).items():
+            if name in runs:
+                print(f"run {name} is in two roots: {runs[name]} and {p}", file=sys.stderr)
+                return 2
+            runs[name] = p
     if not runs:
-        print(f"no runs under {args.root}", file=sys.stderr)
+        print(f"no runs under {' '.join(map(str, args.root))}", file=sys.stderr)
         return 1
     plot(runs, args.results / "learning_curves.png")
     print(f"wrote {args.results / 'learning_curves.png'} ({len(runs)} runs)")

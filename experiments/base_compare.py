@@ -6,8 +6,10 @@ whose runs adapted one base with the same DSRL settings. For every task present,
   <out>/return.png, <out>/success_rate.png   per-task curves, one line per base (plots.plot_base_comparison)
   <out>/summary.json, <out>/summary.md       final-window return of the adapted policy and of the
                                              unsteered base, their difference, success, violations
-Runs that differ in DSRL settings (overrides, episodes) from the first base's are refused, so the
-comparison varies the base only.
+Runs that differ in DSRL settings (overrides, robot, schedule) from the first one are refused, so the
+comparison varies the base only. A label may hold runs from several bases of one kind (the paper's
+single-seed QSM condition pools the three single-seed models, one per seed dir); summary.json lists
+the base checksum of every seed dir.
 
     python experiments/base_compare.py --run "multi-seed QSM=runs/dsrl_qsm_nb1" \
         --run "multi-seed SAC=runs/dsrl_sac_nb1" --run "single-seed QSM=runs/dsrl_single_nb1" \
@@ -64,10 +66,7 @@ def main() -> None:
                 continue
             for d in dirs:
                 st = settings(d)
-                bases.setdefault(lab, st["base_checksum"])
-                if st["base_checksum"] != bases[lab]:
-                    sys.exit(f"{d}: base {st['base_checksum']} differs from {lab}'s other runs ({bases[lab]})")
-                st = {k: v for k, v in st.items() if k != "base_checksum"}
+                bases.setdefault(lab, {})[f"{task}/{d.name}"] = st.pop("base_checksum")
                 reference = reference or st
                 if st != reference:
                     sys.exit(f"{d}: DSRL settings {st} differ from the first run's {reference}")
@@ -99,7 +98,7 @@ def main() -> None:
                         f"{fmt(*at('diff', 'success_rate'))} | {viol} |")
     (out / "summary.md").write_text(
         f"Final window of {a.window} episodes; mean ± std over seeds. Settings: {reference}. "
-        f"Bases (checksum prefix): {bases}\n\n" + "\n".join(rows) + "\n")
+        f"Bases (checksum prefixes): { {lab: sorted(set(v.values())) for lab, v in bases.items()} }\n\n" + "\n".join(rows) + "\n")
     (out / "summary.json").write_text(json.dumps({"window": a.window, "settings": reference, "bases": bases,
                                                   "runs": {k: str(v) for k, v in runs.items()},
                                                   "final": table, "analyses": analyses}, indent=1))

@@ -133,11 +133,16 @@ def test_checksum_detects_a_changed_weight(tmp_path) -> None:
     assert base.checksum() != before
 
 
-@pytest.mark.parametrize(("name", "n_experts"), [("base_qsm_multiseed.pt", 3), ("base_qsm_single.pt", 1)])
+SHIPPED_BASES = [  # the paper's three base conditions (Sec. V-C 3); single-seed QSM: one model per expert seed
+    ("base_qsm_multiseed.pt", 3), ("base_sac_multiseed.pt", 3),
+    ("base_qsm_single.pt", 1), ("base_qsm_single_s1.pt", 1), ("base_qsm_single_s2.pt", 1),
+]
+
+
+@pytest.mark.parametrize(("name", "n_experts"), SHIPPED_BASES)
 def test_shipped_base_records_how_it_was_built(name: str, n_experts: int) -> None:
-    path = DEFAULT_BASE.with_name(name)  # the paper's multi-seed QSM base and its single-seed variant
-    if not path.is_file():
-        pytest.skip(f"{path} not built yet")
+    path = DEFAULT_BASE.with_name(name)
+    assert path.is_file(), f"{path} is not shipped (rebuild command: README, 'Base policy')"
     base = load_base_policy(path)
     meta = base.metadata
     assert meta["kind"] == "socnav_mj.base_policy" and meta["weights"] in ("ema", "raw")

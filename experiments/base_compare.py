@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -50,7 +51,10 @@ def main() -> None:
     p.add_argument("--out", default="results/dsrl/base_compare")
     p.add_argument("--window", type=int, default=50)
     p.add_argument("--tasks", nargs="+", default=list(TASKS))
+    p.add_argument("--seeds", type=int, nargs="+", default=None,
+                   help="only these seeds of every run (default: all; e.g. a 1-seed look at a task)")
     a = p.parse_args()
+    scratch = Path(tempfile.mkdtemp(prefix="base_compare_"))
     runs = {}
     for item in a.run:
         if "=" not in item:
@@ -70,7 +74,18 @@ def main() -> None:
                 reference = reference or st
                 if st != reference:
                     sys.exit(f"{d}: DSRL settings {st} differ from the first run's {reference}")
-            analyses[lab][task] = analyse_run(root / task, window=a.window, task=task)
+            if a.seeds is not None:  # analyse_run reads a whole run dir: give it one holding the chosen seeds
+                dirs = [d for d in dirs if int(d.name.split("_", 1)[1]) in a.seeds]
+                if not dirs:
+                    continue
+                view = scratch / lab.replace(" ", "_") / task
+                view.mkdir(parents=True)
+                for d in dirs:
+                    (view / d.name).symlink_to(d.resolve())
+                analyses[lab][task] = analyse_run(view, window=a.window, task=task)
+                analyses[lab][task]["run_dir"] = str(root / task)
+            else:
+                analyses[lab][task] = analyse_run(root / task, window=a.window, task=task)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     for metric in ("return", "success_rate"):
@@ -99,7 +114,7 @@ def main() -> None:
     (out / "summary.md").write_text(
         f"Final window of {a.window} episodes; mean ± std over seeds. Settings: {reference}. "
         f"Bases (checksum prefixes): { {lab: sorted(set(v.values())) for lab, v in bases.items()} }\n\n" + "\n".join(rows) + "\n")
-    (out / "summary.json").write_text(json.dumps({"window": a.window, "settings": reference, "bases": bases,
+    (out / "summary.json").write_text(json.dumps({"window": a.window, "seeds": a.seeds, "settings": reference, "bases": bases,
                                                   "runs": {k: str(v) for k, v in runs.items()},
                                                   "final": table, "analyses": analyses}, indent=1))
     print("\n".join(rows))

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -42,7 +43,7 @@ def settings(seed_dir: Path) -> dict:
 
 
 def fmt(m: float | None, s: float | None) -> str:
-    return "–" if m is None else f"{m:+.3f} ± {s:.3f}"
+    return "–" if m is None else f"{m:+.3f}" + ("" if s is None else f" ± {s:.3f}")
 
 
 def main() -> None:
@@ -118,6 +119,7 @@ def main() -> None:
                                                   "runs": {k: str(v) for k, v in runs.items()},
                                                   "final": table, "analyses": analyses}, indent=1))
     print("\n".join(rows))
+    shutil.rmtree(scratch, ignore_errors=True)
 
 
 if __name__ == "__main__":

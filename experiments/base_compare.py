@@ -20,9 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,7 +53,6 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=None,
                    help="only these seeds of every run (default: all; e.g. a 1-seed look at a task)")
     a = p.parse_args()
-    scratch = Path(tempfile.mkdtemp(prefix="base_compare_"))
     runs = {}
     for item in a.run:
         if "=" not in item:
@@ -75,18 +72,9 @@ def main() -> None:
                 reference = reference or st
                 if st != reference:
                     sys.exit(f"{d}: DSRL settings {st} differ from the first run's {reference}")
-            if a.seeds is not None:  # analyse_run reads a whole run dir: give it one holding the chosen seeds
-                dirs = [d for d in dirs if int(d.name.split("_", 1)[1]) in a.seeds]
-                if not dirs:
-                    continue
-                view = scratch / lab.replace(" ", "_") / task
-                view.mkdir(parents=True)
-                for d in dirs:
-                    (view / d.name).symlink_to(d.resolve())
-                analyses[lab][task] = analyse_run(view, window=a.window, task=task)
-                analyses[lab][task]["run_dir"] = str(root / task)
-            else:
-                analyses[lab][task] = analyse_run(root / task, window=a.window, task=task)
+            if a.seeds is not None and not any(int(d.name.split("_", 1)[1]) in a.seeds for d in dirs):
+                continue
+            analyses[lab][task] = analyse_run(root / task, window=a.window, task=task, seeds=a.seeds)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     for metric in ("return", "success_rate"):
@@ -119,7 +107,6 @@ def main() -> None:
                                                   "runs": {k: str(v) for k, v in runs.items()},
                                                   "final": table, "analyses": analyses}, indent=1))
     print("\n".join(rows))
-    shutil.rmtree(scratch, ignore_errors=True)
 
 
 if __name__ == "__main__":

@@ -28,9 +28,13 @@ from socnav_mj.eval.protocol import Log, read_log, seed_dirs
 from socnav_mj.rewards import RewardConfig
 
 
-def terminal_value(log: Log, reward: RewardConfig, gamma: float) -> float:
-    """Mean over episodes of the discounted terminal reward of eq. (1), seen from the start state."""
-    terminal = reward.success_reward * log["success"] + reward.collision_penalty * log["collision"]
+def terminal_reward(log: Log, reward: RewardConfig) -> np.ndarray:
+    """Per episode, the terminal part of eq. (1): the success reward or the collision penalty (or 0)."""
+    return reward.success_reward * log["success"] + reward.collision_penalty * log["collision"]
+
+
+def terminal_value(log: Log, terminal: np.ndarray, gamma: float) -> float:
+    """Mean over episodes of the discounted terminal reward, seen from the start state."""
     return float(np.mean(terminal * gamma ** (log["steps"] - 1)))
 
 
@@ -48,10 +52,10 @@ def seed_table(seed_dir: Path, final: int, gammas: list[float]) -> dict:
         row[f"{name}_nav_time"] = float(np.mean(log["nav_time"][success]))
         row[f"{name}_logged_discounted"] = float(np.mean(log["discounted_return"]))
         # undiscounted discomfort: the return less its terminal part (the (d - 0.2) * 0.125 steps)
-        terminal = reward.success_reward * log["success"] + reward.collision_penalty * log["collision"]
+        terminal = terminal_reward(log, reward)
         row[f"{name}_discomfort"] = float(np.mean(log["return"] - terminal))
         for g in gammas:
-            row[f"{name}_V@{g}"] = terminal_value(log, reward, g)
+            row[f"{name}_V@{g}"] = terminal_value(log, terminal, g)
     return row
 
 

@@ -102,6 +102,10 @@ def test_analyse_run_directory_and_checks(tmp_path: Path) -> None:
     c = r["checks"]
     assert c["min_window_success_diff"] == pytest.approx(1 / 3) and c["success_preserved"]
     assert c["final_violation_ratio"] == pytest.approx((1 / 114) / (6 / 104)) and c["violation_halved"]
+    only_1 = analyse_run(tmp_path, window=3, seeds=[1])  # a subset of seeds, same protocol
+    assert only_1["seeds"] == [1] and only_1["diff"]["return"]["mean"][1] == pytest.approx(d_ret[1])
+    with pytest.raises(ValueError, match="seeds"):
+        analyse_run(tmp_path, window=3, seeds=[7])
     md = summary_markdown({"Corridor5KeepRight": r})
     assert "Corridor5KeepRight" in md and "0.058 → 0.009" in md
     assert read_log(tmp_path / "seed_0" / "episodes.csv")["steps"].tolist() == ADAPTED["steps"]

@@ -59,8 +59,8 @@ def plot_learning_curves(
             ax = axes[i][j]
             ax.axhline(0.0, color="0.3", lw=0.8, ls="--")
             if "diff" in r and len(x):
-                mean = np.array([np.nan if v is None else v for v in r["diff"][m]["mean"]], float)[: len(x)]
-                std = np.array([np.nan if v is None else v for v in r["diff"][m]["std"]], float)[: len(x)]
+                mean = np.asarray(r["diff"][m]["mean"], float)[: len(x)]  # None -> NaN
+                std = np.asarray(r["diff"][m]["std"], float)[: len(x)]
                 ax.plot(x, mean, color=color, lw=1.6, marker="o" if len(x) < 12 else None, ms=3, label=label)
                 ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2, lw=0)
             if i == 0:
@@ -203,15 +203,13 @@ def plot_base_comparison(
                 continue
             x = np.asarray(r["episodes"], float)
 
-            def series(part: str, key: str, r: Mapping[str, Any] = r, n: int = len(x)) -> np.ndarray:
-                return np.array([np.nan if v is None else v for v in r[part][metric][key]], float)[:n]
-
-            mean, std = series("adapted", "mean"), series("adapted", "std")
+            mean = np.asarray(r["adapted"][metric]["mean"], float)[: len(x)]  # None -> NaN
+            std = np.asarray(r["adapted"][metric]["std"], float)[: len(x)]
             ax.plot(x, mean, color=color, lw=1.6, marker="o" if len(x) < 12 else None, ms=3,
                     label=f"{lab} ({r['n_seeds']} seeds)")
             ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.18, lw=0)
             if "base" in r:
-                ax.plot(x, series("base", "mean"), color=color, lw=1.0, ls="--")
+                ax.plot(x, np.asarray(r["base"][metric]["mean"], float)[: len(x)], color=color, lw=1.0, ls="--")
         ax.set_title(task, fontsize=9)
         window = next(analyses[lab][task]["window"] for lab in labels if task in analyses[lab])
         ax.set_xlabel(f"episode (mean over {window})", fontsize=8)

@@ -8,8 +8,8 @@ Per-episode training logs -> window averages -> differences from the base -> mea
 - Window metrics (as `socnav_mj.eval.rollout.summarize`): success rate, collision rate, navigation time
   = mean episode time over the window's *successful* episodes (NaN if none; CrowdNav convention),
   return = mean undiscounted episode return, discounted return = mean of sum_t gamma^t r_t (CrowdNav's
-  reported "total reward", explorer.py: gamma^(t dt v_pref), the run's own gamma), violation rate = violating steps / steps, and the share of
-  episodes with at least one violation.
+  reported "total reward", explorer.py: gamma^(t dt v_pref), the run's own gamma), violation rate =
+  violating steps / steps, and the share of episodes with at least one violation.
 - Base reference (our choice, documented in socnav_mj.pipeline.adapt): *paired*. The unsteered base runs
   the same episode seeds as the adapted run, for the same number of episodes, and the same window
   averages are taken; the curve is adapted window minus base window. Pairing removes the
@@ -127,15 +127,18 @@ def _convention(seed_dir: Path) -> str:
         return "unknown"
 
 
-def analyse_run(run_dir: str | Path, window: int = 100, task: str | None = None) -> dict[str, Any]:
-    """The protocol for one method x task run directory (all seeds): JSON-friendly dict.
+def analyse_run(run_dir: str | Path, window: int = 100, task: str | None = None,
+                seeds: Sequence[int] | None = None) -> dict[str, Any]:
+    """The protocol for one method x task run directory (all seeds, or only `seeds`): JSON-friendly dict.
 
     Keys: window, n_seeds, episodes (window end per point), adapted / base / diff (per metric, mean and
     std over seeds per window), per_seed_diff, final (last window: adapted, base, diff), checks.
     """
     dirs = seed_dirs(run_dir)
+    if seeds is not None:
+        dirs = [d for d in dirs if int(d.name.split("_", 1)[1]) in seeds]
     if not dirs:
-        raise ValueError(f"no seed_<s>/episodes.csv under {run_dir}")
+        raise ValueError(f"no seed_<s>/episodes.csv under {run_dir}" + (f" for seeds {list(seeds)}" if seeds else ""))
     ad_w, base_w, diff_w, short = [], [], [], []
     for d in list(dirs):
         a = window_metrics(read_log(d / "episodes.csv"), window)
@@ -201,7 +204,7 @@ def checks(r: Mapping[str, Any]) -> dict[str, Any]:
     and discounted (`discounted_return_rises`, CrowdNav's reported total reward and DSRL's objective).
     """
     d = r["diff"]
-    succ = np.array([np.nan if v is None else v for v in d["success_rate"]["mean"]], float)
+    succ = np.asarray(d["success_rate"]["mean"], float)  # None (a NaN in JSON form) -> NaN
     worst_seed = min(min(s["success_rate"]) for s in r["per_seed_diff"]) if r["per_seed_diff"] else None
     out: dict[str, Any] = {
         "min_window_success_diff": float(np.nanmin(succ)),

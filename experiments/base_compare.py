@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from socnav_mj.eval.plots import plot_base_comparison  # noqa: E402
-from socnav_mj.eval.protocol import analyse_run, seed_dirs  # noqa: E402
+from socnav_mj.eval.protocol import analyse_run, seed_dirs, seed_of  # noqa: E402
 
 TASKS = ("Corridor5KeepRight", "Corridor5KeepLeft", "Corridor5Area", "Circle15")
 
@@ -72,7 +72,7 @@ def main() -> None:
                 reference = reference or st
                 if st != reference:
                     sys.exit(f"{d}: DSRL settings {st} differ from the first run's {reference}")
-            if a.seeds is not None and not any(int(d.name.split("_", 1)[1]) in a.seeds for d in dirs):
+            if a.seeds is not None and not any(seed_of(d) in a.seeds for d in dirs):
                 continue
             analyses[lab][task] = analyse_run(root / task, window=a.window, task=task, seeds=a.seeds)
     out = Path(a.out)

@@ -15,6 +15,8 @@ from socnav_mj.eval.protocol import (
     analyse_run,
     differences,
     read_log,
+    seed_dirs,
+    seed_of,
     summary_markdown,
     window_metrics,
 )
@@ -164,3 +166,15 @@ def test_discounted_return_windows_and_check(tmp_path: Path) -> None:
     c = r["checks"]
     assert c["final_discounted_return_diff"] == pytest.approx(1.5 / 3 - 0.5 / 3) and c["discounted_return_rises"]
     assert "Δ discounted return" in summary_markdown({"Circle15": r})
+
+
+def test_seed_folders_sort_numerically_and_a_foreign_name_is_named(tmp_path: Path) -> None:
+    for s in (10, 2, 0):
+        (tmp_path / f"seed_{s}").mkdir()
+        (tmp_path / f"seed_{s}" / "episodes.csv").write_text("")
+    (tmp_path / "seed_1.log").write_text("")  # a log file beside the folders is not a seed
+    (tmp_path / "seed_3").mkdir()  # a seed without a log yet is skipped
+    assert [seed_of(d) for d in seed_dirs(tmp_path)] == [0, 2, 10]
+    for bad in ("seed_x", "seed_", "run_1", "seed_-1"):
+        with pytest.raises(ValueError, match=bad):
+            seed_of(tmp_path / bad)

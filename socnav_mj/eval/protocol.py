@@ -113,10 +113,18 @@ def across_seeds(per_seed: Sequence[Mapping[str, np.ndarray]]) -> dict[str, dict
     return out
 
 
+def seed_of(seed_dir: str | Path) -> int:
+    """The seed number s of a `seed_<s>` run folder (ValueError naming the folder for any other name)."""
+    prefix, _, number = Path(seed_dir).name.partition("_")
+    if prefix != "seed" or not number.isdigit():
+        raise ValueError(f"{seed_dir} is not a seed_<number> run folder")
+    return int(number)
+
+
 def seed_dirs(run_dir: str | Path) -> list[Path]:
     """`seed_<s>` folders of an adapt run directory with an episodes.csv, in seed order."""
     dirs = [p for p in Path(run_dir).glob("seed_*") if (p / "episodes.csv").is_file()]
-    return sorted(dirs, key=lambda p: int(p.name.split("_", 1)[1]))
+    return sorted(dirs, key=seed_of)
 
 
 def _convention(seed_dir: Path) -> str:
@@ -136,14 +144,14 @@ def analyse_run(run_dir: str | Path, window: int = 100, task: str | None = None,
     """
     dirs = seed_dirs(run_dir)
     if seeds is not None:
-        dirs = [d for d in dirs if int(d.name.split("_", 1)[1]) in seeds]
+        dirs = [d for d in dirs if seed_of(d) in seeds]
     if not dirs:
         raise ValueError(f"no seed_<s>/episodes.csv under {run_dir}" + (f" for seeds {list(seeds)}" if seeds else ""))
     ad_w, base_w, diff_w, short = [], [], [], []
     for d in list(dirs):
         a = window_metrics(read_log(d / "episodes.csv"), window)
         if len(a["return"]) == 0:  # not one complete window yet (a run still going or cut short)
-            short.append(int(d.name.split("_", 1)[1]))
+            short.append(seed_of(d))
             dirs.remove(d)
             continue
         ad_w.append(a)
@@ -159,7 +167,7 @@ def analyse_run(run_dir: str | Path, window: int = 100, task: str | None = None,
     n_win = len(adapted["return"]["mean"])
     result: dict[str, Any] = {
         "run_dir": str(run_dir), "task": task, "window": window, "n_seeds": len(dirs),
-        "seeds": [int(d.name.split("_", 1)[1]) for d in dirs],
+        "seeds": [seed_of(d) for d in dirs],
         "seeds_without_a_window": short,
         "convention": _convention(dirs[0]),
         "episodes": [(k + 1) * window for k in range(n_win)],

@@ -36,7 +36,7 @@ import hashlib
 import math
 import os
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 import torch
@@ -78,12 +78,26 @@ def cosine_beta_schedule(num_train_timesteps: int, s: float = 0.008, max_beta: f
     return torch.tensor(betas, dtype=torch.float32)
 
 
-def ddim_timesteps(num_train_timesteps: int, num_inference_steps: int) -> list[int]:
-    """Descending "leading" DDIM grid t_k = k·(T//K), k = K−1..0 (diffusers, steps_offset=0)."""
+TIMESTEP_SPACINGS = ("leading", "trailing")
+
+
+def ddim_timesteps(num_train_timesteps: int, num_inference_steps: int, spacing: str = "leading") -> list[int]:
+    """Descending DDIM grid, as diffusers' ``DDIMScheduler.set_timesteps`` (steps_offset=0).
+
+    "leading": t_k = k·(T//K), k = K−1..0 ([80, 60, 40, 20, 0] for T=100, K=5; DPPO's and DSRL's grid).
+    "trailing": t_k = round(T − k·T/K) − 1, k = 0..K−1 ([99, 79, 59, 39, 19]): the first step starts at the
+    noise level w ~ N(0, I) actually has (Lin et al. 2024, "Common diffusion noise schedules and sample
+    steps are flawed", Table 2).
+    """
     if not 1 <= num_inference_steps <= num_train_timesteps:
         raise ValueError(f"need 1 <= num_inference_steps={num_inference_steps} <= T={num_train_timesteps}")
-    ratio = num_train_timesteps // num_inference_steps
-    return [k * ratio for k in reversed(range(num_inference_steps))]
+    if spacing == "leading":
+        ratio = num_train_timesteps // num_inference_steps
+        return [k * ratio for k in reversed(range(num_inference_steps))]
+    if spacing == "trailing":
+        ratio = num_train_timesteps / num_inference_steps
+        return [int(round(num_train_timesteps - k * ratio)) - 1 for k in range(num_inference_steps)]
+    raise ValueError(f"timestep_spacing must be one of {TIMESTEP_SPACINGS}, got {spacing!r}")
 
 
 def ddim_step(
@@ -157,13 +171,14 @@ class DiffusionConfig:
     activation: str = "silu"  # "silu" | "mish"; SiLU: Mish is ~10x slower on CPU in torch 2.13
     clip_sample: float = 1.0
     use_clipped_model_output: bool = True  # DPPO/DSRL: recompute ε from the clamped x̂0
+    timestep_spacing: str = "leading"  # DDIM grid (ddim_timesteps); a sampler choice, weights unaffected
     action_low: tuple[float, ...] | None = None  # None -> (−1, …, −1)
     action_high: tuple[float, ...] | None = None  # None -> (+1, …, +1)
 
     def __post_init__(self) -> None:
         if self.activation not in _ACTIVATIONS:
             raise ValueError(f"activation must be one of {sorted(_ACTIVATIONS)}, got {self.activation!r}")
-        ddim_timesteps(self.num_train_timesteps, self.num_inference_steps)  # validates K <= T
+        ddim_timesteps(self.num_train_timesteps, self.num_inference_steps, self.timestep_spacing)  # validates
         for name in ("action_low", "action_high"):
             value = getattr(self, name)
             if value is not None:
@@ -278,9 +293,9 @@ class DiffusionPolicy(nn.Module):
         # Schedule buffers are derived from the config: not persistent, not in checkpoints.
         betas = cosine_beta_schedule(cfg.num_train_timesteps)  # (T,)
         alphas_cumprod = torch.cumprod(1.0 - betas, dim=0)  # (T,) float32, as diffusers
-        steps = ddim_timesteps(cfg.num_train_timesteps, cfg.num_inference_steps)  # K ints, descending
-        ratio = cfg.num_train_timesteps // cfg.num_inference_steps
-        ab_prev = [alphas_cumprod[t - ratio] if t - ratio >= 0 else torch.tensor(1.0) for t in steps]
+        steps = ddim_timesteps(cfg.num_train_timesteps, cfg.num_inference_steps, cfg.timestep_spacing)  # (K,) desc
+        ab_prev = [alphas_cumprod[t_next] if t_next >= 0 else torch.tensor(1.0)  # ᾱ of the next grid point
+                   for t_next in [*steps[1:], -1]]
         self.register_buffer("betas", betas, persistent=False)
         self.register_buffer("alphas_cumprod", alphas_cumprod, persistent=False)
         self.register_buffer("ddim_t", torch.tensor(steps, dtype=torch.long), persistent=False)  # (K,)
@@ -453,6 +468,20 @@ class DiffusionPolicy(nn.Module):
         mean, sigma = self._step(x_from, features, idx, eta)
         logp = _gaussian_logprob(x_to, mean, sigma.clamp(min=min_std).expand_as(x_to))  # (B·K,)
         return logp.view(batch, k_steps)
+
+    def with_sampler(self, num_inference_steps: int | None = None, timestep_spacing: str | None = None
+                     ) -> DiffusionPolicy:
+        """The same network (weights shared, not copied) decoded with another DDIM grid.
+
+        For measuring what the sampler, rather than the training, does to the decoded actions
+        (experiments/distill_multimodality.py); the shipped bases decode with their stored config.
+        """
+        cfg = replace(self.config, **{k: v for k, v in (("num_inference_steps", num_inference_steps),
+                                                          ("timestep_spacing", timestep_spacing)) if v is not None})
+        other = DiffusionPolicy(self.encoder, self.cond_dim, cfg, self.encoder_config)
+        other.denoiser, other.normalizer = self.denoiser, self.normalizer
+        other.metadata = dict(self.metadata)
+        return other.freeze() if self._frozen else other
 
     # ------------------------------------------------------------------ freezing / identity
     def freeze(self) -> DiffusionPolicy:

@@ -154,6 +154,42 @@ def test_matches_diffusers() -> None:
     assert torch.allclose(policy.sample(obs, noise=w), x, atol=1e-5)
 
 
+@pytest.mark.parametrize("steps", [5, 20])
+def test_trailing_grid_matches_diffusers(steps: int) -> None:
+    """The optional "trailing" DDIM grid: diffusers' timesteps, and a whole η=0 decode equal to its loop."""
+    diffusers = pytest.importorskip("diffusers")
+    ddim = diffusers.DDIMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2", clip_sample=True,
+                                   clip_sample_range=1.0, prediction_type="epsilon", set_alpha_to_one=True,
+                                   timestep_spacing="trailing", steps_offset=0)  # fmt: skip
+    ddim.set_timesteps(steps)
+    assert ddim_timesteps(100, steps, "trailing") == ddim.timesteps.tolist()
+    assert ddim_timesteps(100, 5, "trailing") == [99, 79, 59, 39, 19]
+    policy = make_policy(config=DiffusionConfig(num_inference_steps=steps, timestep_spacing="trailing"))
+    obs, w = obs_batch(32), noise_batch(32, scale=1.5)
+    with torch.no_grad():
+        cond = policy.encode(obs)
+        x = w.clone()
+        for t in ddim.timesteps.tolist():
+            eps = policy.denoiser(x, torch.full((32,), t, dtype=torch.long), cond)
+            x = ddim.step(eps, t, x, eta=0.0, use_clipped_model_output=True).prev_sample
+    assert torch.allclose(policy.sample(obs, noise=w), x, atol=1e-5)
+    with pytest.raises(ValueError, match="timestep_spacing"):
+        DiffusionConfig(timestep_spacing="linspace")
+
+
+def test_with_sampler_shares_the_weights_and_only_changes_the_grid() -> None:
+    policy = make_policy().freeze()
+    obs, w = obs_batch(16), noise_batch(16)
+    same = policy.with_sampler()
+    assert same.checksum() == policy.checksum() and same.frozen
+    assert torch.equal(same.sample(obs, noise=w), policy.sample(obs, noise=w))
+    trailing = policy.with_sampler(timestep_spacing="trailing")
+    assert trailing.ddim_t.tolist() == [99, 79, 59, 39, 19] and policy.ddim_t.tolist() == [80, 60, 40, 20, 0]
+    assert trailing.denoiser is policy.denoiser and trailing.encoder is policy.encoder
+    assert not torch.allclose(trailing.sample(obs, noise=w), policy.sample(obs, noise=w))
+    assert policy.with_sampler(num_inference_steps=20).ddim_t.tolist() == list(range(95, -1, -5))
+
+
 # ---------------------------------------------------------------------------------------------- decoder
 @pytest.mark.parametrize("clipped", [True, False])
 def test_fast_decoder_equals_generic_ddim_step(clipped: bool) -> None:

@@ -10,9 +10,15 @@ both ways past an oncoming pedestrian. Protocol:
 - lateral component: the action (a velocity command in the robot frame, whose x axis points along the
   corridor since the robot starts with yaw pi/2) rotated into world axes; its world x component is the
   lateral one, and seen from above -x is left, +x is right: "left" a_x < -0.1, "right" a_x > +0.1;
-- a state has **two modes** when both sides hold >= 10 % of the noises *and* the 2-means split of a_x
-  is clean: Ashman's D = sqrt(2)|m1 - m2| / sqrt(s1^2 + s2^2) > 2 (D > 2 means a two-Gaussian mixture
-  is clearly separated, not one broad hump).
+- a state has **two modes** when both sides hold >= 10 % of the noises *and* the actions leave a gap
+  between the sides: the density of a_x in the middle band |a_x| <= 0.1 (neither left nor right) is at
+  most half the density of the densest 0.2-wide window on the *less* crowded side (`gap_ratio` <= 0.5).
+  A single hump over both sides (Gaussian, or flat like a uniform) has its middle as dense as its sides
+  and fails; two groups of pass-left and pass-right actions with few in between pass. Windows use the
+  middle band's width, so both densities are measured at one resolution; a window may reach past -1/+1,
+  so actions saturated at a full sidestep count as a mode.
+  (Until session 6 this read "Ashman's D of the 2-means split of a_x > 2", which a hard split passes for
+  almost any sample: a single Gaussian gives D ~ 2.7, a uniform ~ 3.4. The probe's tests caught it.)
 Writes results/base/multimodality.json and multimodality.png (scene, action scatter, and the noise plane
 coloured by the side each noise leads to: the partition DSRL's noise policy chooses from).
 
@@ -36,7 +42,7 @@ from socnav_mj.algos.replay import obs_to_torch  # noqa: E402
 from socnav_mj.eval import suite_seeds  # noqa: E402
 from socnav_mj.policies.base import DEFAULT_BASE, BasePolicy, load_base_policy  # noqa: E402
 
-N_NOISE, SIDE_MARGIN, MIN_SHARE, ASHMAN_MIN = 256, 0.1, 0.10, 2.0
+N_NOISE, SIDE_MARGIN, MIN_SHARE, MAX_GAP_RATIO = 256, 0.1, 0.10, 0.5
 
 
 def to_world(xy: np.ndarray, yaw: float) -> np.ndarray:
@@ -89,34 +95,38 @@ def find_states(base: BasePolicy, task: str, robot: str, want: int, max_episodes
     return states
 
 
-def two_means_1d(x: np.ndarray, iters: int = 50) -> tuple[np.ndarray, np.ndarray]:
-    """Lloyd's 2-means on a 1-D sample, initialised at the extremes; returns (labels, centres)."""
-    c = np.array([x.min(), x.max()], dtype=np.float64)
-    labels = np.zeros(len(x), dtype=int)
-    for _ in range(iters):
-        labels = (np.abs(x - c[1]) < np.abs(x - c[0])).astype(int)
-        new = np.array([x[labels == k].mean() if (labels == k).any() else c[k] for k in (0, 1)])
-        if np.allclose(new, c):
-            break
-        c = new
-    return labels, c
+def side_gap(x: np.ndarray) -> tuple[float, float, float]:
+    """(left peak density, right peak density, middle density / lower peak) of a 1-D sample.
+
+    Densities are shares per unit of a_x: the middle band |x| <= SIDE_MARGIN, and on each side the densest
+    window of the band's width (centres 0.01 apart, windows wholly on that side). The ratio is inf when a
+    side is empty.
+    """
+    x = np.sort(np.asarray(x, np.float64))
+    width = 2 * SIDE_MARGIN
+    n = len(x)
+
+    def count(lo: float, hi: float) -> int:
+        return int(np.searchsorted(x, hi, "right") - np.searchsorted(x, lo, "left"))
+
+    middle = count(-SIDE_MARGIN, SIDE_MARGIN) / n / width
+    left = max(count(c - SIDE_MARGIN, c + SIDE_MARGIN) for c in np.arange(-1.1, -width + 1e-9, 0.01))
+    right = max(count(c - SIDE_MARGIN, c + SIDE_MARGIN) for c in np.arange(width, 1.1 + 1e-9, 0.01))
+    peak_l, peak_r = left / n / width, right / n / width
+    lower = min(peak_l, peak_r)
+    return peak_l, peak_r, (middle / lower if lower > 0 else float("inf"))
 
 
 def mode_stats(actions: np.ndarray, yaw: float) -> dict:
-    """Side shares and 2-means separation of the world-lateral component of the commanded velocity."""
+    """Side shares and the middle gap of the world-lateral component of the commanded velocity."""
     ax = to_world(actions.astype(np.float64), yaw)[:, 0]
     left, right = float((ax < -SIDE_MARGIN).mean()), float((ax > SIDE_MARGIN).mean())
-    labels, c = two_means_1d(ax)
-    sizes = [int((labels == k).sum()) for k in (0, 1)]
-    if min(sizes) >= 2:
-        s = [ax[labels == k].std() for k in (0, 1)]
-        ashman = float(np.sqrt(2) * abs(c[1] - c[0]) / max(np.sqrt(s[0] ** 2 + s[1] ** 2), 1e-9))
-    else:
-        ashman = 0.0
+    peak_left, peak_right, gap = side_gap(ax)
     return {
         "left_share": left, "right_share": right, "middle_share": 1.0 - left - right,
-        "kmeans_centres_ax": [float(v) for v in c], "kmeans_sizes": sizes, "ashman_d": ashman,
-        "two_modes": bool(min(left, right) >= MIN_SHARE and ashman > ASHMAN_MIN),
+        "peak_density_left": peak_left, "peak_density_right": peak_right,
+        "gap_ratio": gap if np.isfinite(gap) else None,
+        "two_modes": bool(min(left, right) >= MIN_SHARE and gap <= MAX_GAP_RATIO),
         "mean_action": [float(v) for v in actions.mean(0)], "std_action": [float(v) for v in actions.std(0)],
     }  # fmt: skip
 
@@ -150,7 +160,7 @@ def plot(states: list[dict], noise: np.ndarray, path: Path, title: str, max_cols
         ax.axvline(0, color="k", lw=0.5)
         s = st["stats"]
         ax.set(xlim=(-1.05, 1.05), ylim=(-1.05, 1.05), aspect="equal",
-               title=f"L {s['left_share']:.2f} R {s['right_share']:.2f} D {s['ashman_d']:.1f}")  # fmt: skip
+               title=f"L {s['left_share']:.2f} R {s['right_share']:.2f} gap {s['gap_ratio'] if s['gap_ratio'] is not None else float('inf'):.2f}")  # fmt: skip
         ax.tick_params(labelsize=6)
         ax = axes[2, j]
         ax.scatter(noise[:, 0], noise[:, 1], s=5, c=colours)
@@ -189,7 +199,8 @@ def main() -> None:
         "base": str(args.base), "base_checksum": base.checksum(), "task": args.task, "robot": args.robot,
         "noises_per_state": N_NOISE, "noise": "one fixed draw N(0, I), generator seed 0",
         "criterion": f"left a_x<-{SIDE_MARGIN}, right a_x>{SIDE_MARGIN}; two modes if both >= "
-                     f"{MIN_SHARE:.0%} and Ashman's D of the 2-means split of a_x > {ASHMAN_MIN}",
+                     f"{MIN_SHARE:.0%} and the density of |a_x|<={SIDE_MARGIN} <= {MAX_GAP_RATIO} x the densest "
+                     f"{2 * SIDE_MARGIN}-wide window of the less crowded side",
         "states": len(states), "states_with_two_modes": len(two),
         "share_two_modes": len(two) / len(states),
         "median_minority_share": float(np.median([min(s["stats"]["left_share"], s["stats"]["right_share"])

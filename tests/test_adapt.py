@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -121,6 +122,19 @@ def test_sigkill_and_resume_is_bit_identical(reference: Path, tmp_path: Path) ->
     done = subprocess.run([*cmd, "--resume"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=180)
     assert done.returncode == 0, done.stderr[-2000:]
     assert_same_run(reference, out / "seed_0")
+
+
+def test_extending_a_finished_run_continues_it_and_records_the_new_target(reference: Path, tmp_path: Path) -> None:
+    d = tmp_path / "seed_0"
+    adapt_seed(settings(episodes=4), 0, d, progress=False, base=tiny_base())
+    assert json.loads((d / "config.json").read_text())["settings"]["episodes"] == 4
+    adapt_seed(settings(episodes=6), 0, d, resume=True, progress=False, base=tiny_base())
+    config = json.loads((d / "config.json").read_text())
+    assert config["settings"]["episodes"] == 6 and config["episodes_history"] == [4, 6]
+    assert [r["episode"] for r in rows(d / "episodes.csv")] == [str(i) for i in range(6)]
+    assert rows(d / "episodes.csv") == rows(reference / "episodes.csv")  # 4 + 2 episodes == 6 in one go
+    adapt_seed(settings(episodes=5), 0, d, resume=True, progress=False, base=tiny_base())  # nothing to do
+    assert json.loads((d / "config.json").read_text())["settings"]["episodes"] == 6
 
 
 def test_run_directory_safety(reference: Path, tmp_path: Path) -> None:

@@ -391,6 +391,11 @@ def adapt_seed(
             raise RunDirError(f"{run_dir} already holds a run; pass --resume to continue it or pick a new --out")
         old = json.loads((run_dir / "config.json").read_text())
         _check_same(old, config, run_dir)
+        target, was = settings.episodes, old["settings"]["episodes"]
+        if target > was:  # an extended run records its new target, and what it was before
+            old["episodes_history"] = [*old.get("episodes_history", [was]), target]
+            old["settings"]["episodes"] = target
+            atomic_write_json(run_dir / "config.json", old)
         state = load_checkpoint(ckpt_path, CHECKPOINT_FORMAT)
         agent.load_state_dict(state["agent"])
         replay.load_state_dict(state["replay"])

@@ -148,7 +148,7 @@ def probe(decoders: list[Decoder], real_states: list[dict]) -> dict:
                     for m in mirrored)  # fmt: skip
         sides_all = [m["side"] for m in mirrored] + [m["mirror_side"] for m in mirrored]
         out[dec.name] = {
-            "path": str(dec.path.relative_to(ROOT)), "samples_per_state": dec.samples,
+            "path": str(dec.path.relative_to(ROOT) if dec.path.is_relative_to(ROOT) else dec.path), "samples_per_state": dec.samples,
             "head_on": rows,
             "head_on_two_modes": sum(r["two_modes"] for r in rows), "head_on_states": len(rows),
             "head_on_mean_left_share": float(np.mean([r["left_share"] for r in rows])),
@@ -224,11 +224,19 @@ def markdown(result: dict, meta: dict) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--states", type=int, default=24)
+    ap.add_argument("--extra-base", action="append", default=[], metavar="NAME=PATH",
+                    help="probe another base too (e.g. a longer distillation); NAME must contain 'base'")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "base" / "multimodality_probe.json")
     args = ap.parse_args()
     torch.set_num_threads(1)
     noise = torch.randn(N_NOISE, 2, generator=torch.Generator().manual_seed(0))
-    decoders = [Decoder(n, p, noise) for n, p in {**BASES, **EXPERTS}.items()]
+    extra = {}
+    for spec in args.extra_base:
+        name, _, path = spec.partition("=")
+        if "base" not in name or not path:
+            raise SystemExit(f"--extra-base wants NAME=PATH with 'base' in NAME, got {spec!r}")
+        extra[name] = Path(path).resolve()
+    decoders = [Decoder(n, p, noise) for n, p in {**BASES, **extra, **EXPERTS}.items()]
     real = find_states(decoders[0].policy, "Corridor5", "holonomic", args.states, 500)
     result = probe(decoders, real)
     meta = {"command": "python experiments/multimodality_probe.py " + " ".join(sys.argv[1:]),

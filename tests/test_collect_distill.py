@@ -298,6 +298,17 @@ def test_cli_collect_and_distill_print_one_json_object(tmp_path: Path, capsys) -
     out = json.loads(capsys.readouterr().out)
     assert out["complete"] and load_base_policy(ckpt).checksum() == out["checksum"]
     assert load_base_policy(ckpt).metadata["command"][:2] == ["socnav-mj", "distill"]
+    assert "--hidden-dim" not in load_base_policy(ckpt).metadata["command"]  # defaults stay implicit
+    wide = tmp_path / "wide.pt"
+    args = _parser().parse_args(["distill", "--data", str(data), "--out", str(wide), "--steps", "2",
+                                 "--batch", "8", "--run-dir", str(tmp_path / "run_wide"), "--hidden-dim", "48",
+                                 "--num-layers", "2", "--no-progress", "--json"])  # fmt: skip
+    assert args.func(args) == 0
+    capsys.readouterr()
+    base = load_base_policy(wide)
+    assert base.policy.config.hidden_dim == 48 and base.policy.config.num_layers == 2
+    command = base.metadata["command"]
+    assert command[command.index("--hidden-dim") + 1] == "48" and command[command.index("--num-layers") + 1] == "2"
 
 
 # ------------------------------------------------------------------------------------- build-base

@@ -409,6 +409,10 @@ def add_spec_args(p: Any, prefix: str = "") -> None:
     p.add_argument(f"--{prefix}warmup", type=int, default=500)
     p.add_argument(f"--{prefix}checkpoint-every", type=int, default=1000, help="steps between checkpoints")
     p.add_argument(f"--{prefix}val-fraction", type=float, default=0.05, help="held-out episodes")
+    p.add_argument(f"--{prefix}hidden-dim", type=int, default=DistillSpec.hidden_dim,
+                   help="denoiser MLP width (DiffusionConfig.hidden_dim)")
+    p.add_argument(f"--{prefix}num-layers", type=int, default=DistillSpec.num_layers,
+                   help="denoiser hidden layers (DiffusionConfig.num_layers)")
     p.add_argument("--no-ema", action="store_true", help="save the raw weights instead of the EMA")
 
 
@@ -435,7 +439,8 @@ def register(sub: Any) -> None:
 def spec_from_args(args: Any, steps: int, seed: int) -> DistillSpec:
     return DistillSpec(steps=steps, batch=args.batch, seed=seed, lr=args.lr, warmup=args.warmup,
                        ema=not args.no_ema, checkpoint_every=args.checkpoint_every,
-                       val_fraction=args.val_fraction)  # fmt: skip
+                       val_fraction=args.val_fraction, hidden_dim=args.hidden_dim,
+                       num_layers=args.num_layers)  # fmt: skip
 
 
 def cmd_distill(args: Any) -> int:
@@ -447,6 +452,9 @@ def cmd_distill(args: Any) -> int:
                "--checkpoint-every", str(args.checkpoint_every),
                "--val-fraction", str(args.val_fraction)]  # fmt: skip
     command += ["--no-ema"] * args.no_ema
+    for flag, value, default in (("--hidden-dim", args.hidden_dim, DistillSpec.hidden_dim),
+                                 ("--num-layers", args.num_layers, DistillSpec.num_layers)):
+        command += [flag, str(value)] if value != default else []
     if args.run_dir:
         command += ["--run-dir", str(args.run_dir)]
     result = distill(args.data, args.out, spec, run_dir=args.run_dir, resume=args.resume,

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from pathlib import Path
 
@@ -142,7 +143,7 @@ def main() -> None:
                 "same_majority_side": float(same)}  # fmt: skip
 
     result = {
-        "command": "python experiments/distill_multimodality.py " + " ".join(sys.argv[1:]),
+        "command": "python experiments/distill_multimodality.py " + shlex.join(sys.argv[1:]),
         "base": str(args.base), "base_checksum": base.checksum(), "experts": [str(p) for p in args.experts],
         "datasets": [str(p) for p in args.data], "candidate_rows": int(total), "states": len(per_state),
         "base_summary": {k: summary("base", k) | agreement(k) for k in samplers},

@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shlex
 import sys
 from pathlib import Path
 
@@ -239,7 +240,7 @@ def main() -> None:
     decoders = [Decoder(n, p, noise) for n, p in {**BASES, **extra, **EXPERTS}.items()]
     real = find_states(decoders[0].policy, "Corridor5", "holonomic", args.states, 500)
     result = probe(decoders, real)
-    meta = {"command": "python experiments/multimodality_probe.py " + " ".join(sys.argv[1:]),
+    meta = {"command": "python experiments/multimodality_probe.py " + shlex.join(sys.argv[1:]),
             "side_margin": SIDE_MARGIN, "head_on_states": len(DISTANCES) * len(ROBOT_SPEEDS),
             "real_states": len(real), "real_states_from": "multi-seed QSM base rollouts (multimodality.py)"}  # fmt: skip
     args.out.parent.mkdir(parents=True, exist_ok=True)

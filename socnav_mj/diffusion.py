@@ -87,7 +87,7 @@ def ddim_timesteps(num_train_timesteps: int, num_inference_steps: int, spacing: 
     "leading": t_k = k·(T//K), k = K−1..0 ([80, 60, 40, 20, 0] for T=100, K=5; DPPO's and DSRL's grid).
     "trailing": t_k = round(T − k·T/K) − 1, k = 0..K−1 ([99, 79, 59, 39, 19]): the first step starts at the
     noise level w ~ N(0, I) actually has (Lin et al. 2024, "Common diffusion noise schedules and sample
-    steps are flawed", Table 2).
+    steps are flawed", WACV 2024, Sec. 3.3).
     """
     if not 1 <= num_inference_steps <= num_train_timesteps:
         raise ValueError(f"need 1 <= num_inference_steps={num_inference_steps} <= T={num_train_timesteps}")
@@ -478,7 +478,8 @@ class DiffusionPolicy(nn.Module):
         """
         cfg = replace(self.config, **{k: v for k, v in (("num_inference_steps", num_inference_steps),
                                                           ("timestep_spacing", timestep_spacing)) if v is not None})
-        other = DiffusionPolicy(self.encoder, self.cond_dim, cfg, self.encoder_config)
+        with torch.random.fork_rng(devices=[]):  # the throw-away denoiser init must not move the global RNG
+            other = DiffusionPolicy(self.encoder, self.cond_dim, cfg, self.encoder_config)
         other.denoiser, other.normalizer = self.denoiser, self.normalizer
         other.metadata = dict(self.metadata)
         return other.freeze() if self._frozen else other

@@ -180,7 +180,11 @@ def test_trailing_grid_matches_diffusers(steps: int) -> None:
 def test_with_sampler_shares_the_weights_and_only_changes_the_grid() -> None:
     policy = make_policy().freeze()
     obs, w = obs_batch(16), noise_batch(16)
+    torch.manual_seed(123)
+    expected = torch.rand(1)
+    torch.manual_seed(123)
     same = policy.with_sampler()
+    assert torch.equal(torch.rand(1), expected)  # building the copy leaves the global RNG alone
     assert same.checksum() == policy.checksum() and same.frozen
     assert torch.equal(same.sample(obs, noise=w), policy.sample(obs, noise=w))
     trailing = policy.with_sampler(timestep_spacing="trailing")

@@ -218,6 +218,7 @@ def plot_base_comparison(
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7, loc="best")
-    fig.suptitle(f"DSRL {METRICS[metric]['label']} by base policy (solid: adapted, dashed: base unsteered)",
+    sep = "\n" if len(tasks) < 2 else " "  # one narrow panel: the title goes on two lines, not off the figure
+    fig.suptitle(f"DSRL {METRICS[metric]['label']} by base policy{sep}(solid: adapted, dashed: base unsteered)",
                  fontsize=10)
     return _save(fig, out)

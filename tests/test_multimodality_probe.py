@@ -76,3 +76,19 @@ def test_head_on_state_is_its_own_mirror_image() -> None:
     for k in obs:
         np.testing.assert_array_equal(np.abs(m[k]), np.abs(obs[k]))
         np.testing.assert_array_equal(m[k] + 0.0, obs[k] + 0.0)  # -0.0 == 0.0: symmetric up to the sign of zero
+
+
+def test_goal_frame_rotation_and_oncoming_selection() -> None:
+    """distill_multimodality: the goal lies on +x after the rotation, and only oncoming rows are picked."""
+    dm = pytest.importorskip("distill_multimodality")
+    goal = np.array([[3.0, 4.0], [-2.0, 0.5]])
+    heading = np.arctan2(goal[:, 1], goal[:, 0])
+    np.testing.assert_allclose(dm.rotate(goal, heading), np.c_[np.hypot(*goal.T), np.zeros(2)], atol=1e-12)
+    # two rows, goal 5 m away along (3, 4); row 0 has a pedestrian 2 m ahead walking at the robot,
+    # row 1 the same pedestrian walking away
+    u = goal[0] / 5.0
+    robot = np.tile(np.r_[goal[0], heading[0], 0.0, 0.0], (2, 1)).astype(np.float32)
+    ped_pos = 2.0 * u
+    peds = np.array([[[*ped_pos, *(-1.2 * u)]], [[*ped_pos, *(1.2 * u)]]], np.float32)
+    obs = {"robot": robot, "pedestrians": peds, "mask": np.ones((2, 1), np.float32)}
+    np.testing.assert_array_equal(dm.oncoming_rows(obs), [0])

@@ -117,6 +117,17 @@ def test_ddim_step_closed_form() -> None:
     assert mean.item() == pytest.approx(math.sqrt(0.8) * x0.item() + math.sqrt(0.2 - sig**2) * 0.5, abs=1e-6)
 
 
+def diffusers_decode(policy: DiffusionPolicy, ddim, obs, w: torch.Tensor) -> torch.Tensor:
+    """diffusers' η=0 DDIM loop (``ddim``'s timesteps) over the policy's own network, from noise w."""
+    with torch.no_grad():
+        cond = policy.encode(obs)
+        x = w.clone()
+        for t in ddim.timesteps.tolist():
+            eps = policy.denoiser(x, torch.full((len(w),), t, dtype=torch.long), cond)
+            x = ddim.step(eps, t, x, eta=0.0, use_clipped_model_output=True).prev_sample
+    return x
+
+
 def test_matches_diffusers() -> None:
     diffusers = pytest.importorskip("diffusers")
     kw = {"num_train_timesteps": 100, "beta_schedule": "squaredcos_cap_v2", "clip_sample": True,
@@ -145,13 +156,7 @@ def test_matches_diffusers() -> None:
 
     # A whole η=0 decode through the policy's network equals diffusers' loop over the same network.
     obs, w = obs_batch(32), noise_batch(32, scale=1.5)
-    with torch.no_grad():
-        cond = policy.encode(obs)
-        x = w.clone()
-        for t in ddim.timesteps.tolist():
-            eps = policy.denoiser(x, torch.full((32,), t, dtype=torch.long), cond)
-            x = ddim.step(eps, t, x, eta=0.0, use_clipped_model_output=True).prev_sample
-    assert torch.allclose(policy.sample(obs, noise=w), x, atol=1e-5)
+    assert torch.allclose(policy.sample(obs, noise=w), diffusers_decode(policy, ddim, obs, w), atol=1e-5)
 
 
 @pytest.mark.parametrize("steps", [5, 20])
@@ -166,13 +171,7 @@ def test_trailing_grid_matches_diffusers(steps: int) -> None:
     assert ddim_timesteps(100, 5, "trailing") == [99, 79, 59, 39, 19]
     policy = make_policy(config=DiffusionConfig(num_inference_steps=steps, timestep_spacing="trailing"))
     obs, w = obs_batch(32), noise_batch(32, scale=1.5)
-    with torch.no_grad():
-        cond = policy.encode(obs)
-        x = w.clone()
-        for t in ddim.timesteps.tolist():
-            eps = policy.denoiser(x, torch.full((32,), t, dtype=torch.long), cond)
-            x = ddim.step(eps, t, x, eta=0.0, use_clipped_model_output=True).prev_sample
-    assert torch.allclose(policy.sample(obs, noise=w), x, atol=1e-5)
+    assert torch.allclose(policy.sample(obs, noise=w), diffusers_decode(policy, ddim, obs, w), atol=1e-5)
     with pytest.raises(ValueError, match="timestep_spacing"):
         DiffusionConfig(timestep_spacing="linspace")
 

@@ -99,9 +99,8 @@ def mirror(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 class Decoder:
     """256 actions at one state: the fixed noise draw for a base, 256 chain samples for an expert."""
 
-    def __init__(self, name: str, path: Path, noise: torch.Tensor) -> None:
-        self.name, self.path, self.noise = name, path, noise
-        self.is_base = "base" in name
+    def __init__(self, name: str, path: Path, noise: torch.Tensor, is_base: bool) -> None:
+        self.name, self.path, self.noise, self.is_base = name, path, noise, is_base
         self.policy = load_base_policy(path) if self.is_base else load_expert(path)
         self.samples = N_NOISE if (self.is_base or self.policy.algo == "qsm") else 1
 
@@ -226,7 +225,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--states", type=int, default=24)
     ap.add_argument("--extra-base", action="append", default=[], metavar="NAME=PATH",
-                    help="probe another base too (e.g. a longer distillation); NAME must contain 'base'")
+                    help="probe another base too (e.g. a longer distillation), shown as NAME")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "base" / "multimodality_probe.json")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -234,10 +233,13 @@ def main() -> None:
     extra = {}
     for spec in args.extra_base:
         name, _, path = spec.partition("=")
-        if "base" not in name or not path:
-            raise SystemExit(f"--extra-base wants NAME=PATH with 'base' in NAME, got {spec!r}")
+        if not name or not path:
+            raise SystemExit(f"--extra-base wants NAME=PATH, got {spec!r}")
+        if name in BASES or name in EXPERTS or name in extra:
+            raise SystemExit(f"--extra-base name {name!r} is already taken")
         extra[name] = Path(path).resolve()
-    decoders = [Decoder(n, p, noise) for n, p in {**BASES, **extra, **EXPERTS}.items()]
+    decoders = [Decoder(n, p, noise, is_base=True) for n, p in {**BASES, **extra}.items()]
+    decoders += [Decoder(n, p, noise, is_base=False) for n, p in EXPERTS.items()]
     real = find_states(decoders[0].policy, "Corridor5", "holonomic", args.states, 500)
     result = probe(decoders, real)
     meta = {"command": "python experiments/multimodality_probe.py " + shlex.join(sys.argv[1:]),

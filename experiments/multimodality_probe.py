@@ -55,6 +55,7 @@ from multimodality import plot as plot_states  # noqa: E402
 from socnav_mj.algos.replay import obs_to_torch  # noqa: E402
 from socnav_mj.pipeline.pretrain import load_expert  # noqa: E402
 from socnav_mj.policies.base import load_base_policy  # noqa: E402
+from socnav_mj.suite import mirror_observation as mirror  # noqa: E402  (left <-> right)
 
 POLICIES = ROOT / "assets" / "policies"
 BASES = {
@@ -84,15 +85,6 @@ def made_head_on(obs: dict[str, np.ndarray], ped: int) -> dict[str, np.ndarray]:
     robot[4] = 0.0
     peds[ped, 1] = 0.0  # on the robot's line of travel
     peds[ped, 3] = 0.0  # walking straight at it
-    return {"robot": robot, "pedestrians": peds, "mask": obs["mask"].copy()}
-
-
-def mirror(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Reflect a robot-frame observation across the robot's x axis (left <-> right)."""
-    robot = obs["robot"].copy()
-    robot[[1, 2, 4]] *= -1  # goal y, goal heading, velocity y
-    peds = obs["pedestrians"].copy()
-    peds[:, [1, 3]] *= -1  # position y, velocity y
     return {"robot": robot, "pedestrians": peds, "mask": obs["mask"].copy()}
 
 

@@ -29,7 +29,7 @@ from socnav_mj.pipeline.collect import (
 )
 from socnav_mj.pipeline.collect import register as register_collect
 from socnav_mj.pipeline.common import PipelineError
-from socnav_mj.pipeline.distill import DistillSpec, distill
+from socnav_mj.pipeline.distill import DistillSpec, distill, load_pool
 from socnav_mj.pipeline.distill import register as register_distill
 from socnav_mj.policies import load_base_policy
 
@@ -274,6 +274,30 @@ def test_distill_resume_continues_identically(orca_data: Path, tmp_path: Path) -
                 run_dir=tmp_path / "part", resume=True, progress=False)
 
 
+
+def test_mirror_pool_adds_each_row_reflected_in_its_own_split(orca_data: Path, tmp_path: Path) -> None:
+    plain = load_pool([orca_data], 0.2, seed=0)
+    mirrored = load_pool([orca_data], 0.2, seed=0, mirror=True)
+    n = plain.action.shape[0]
+    assert mirrored.action.shape[0] == 2 * n and plain.val_rows.numel() > 0
+    torch.testing.assert_close(mirrored.action[n:, 0], plain.action[:, 0])
+    torch.testing.assert_close(mirrored.action[n:, 1], -plain.action[:, 1])
+    torch.testing.assert_close(mirrored.obs["pedestrians"][n:, :, 1], -plain.obs["pedestrians"][:, :, 1])
+    torch.testing.assert_close(mirrored.obs["robot"][n:, [0, 3]], plain.obs["robot"][:, [0, 3]])
+    torch.testing.assert_close(mirrored.obs["robot"][n:, [1, 2, 4]], -plain.obs["robot"][:, [1, 2, 4]])
+    assert torch.equal(mirrored.train_rows, torch.cat([plain.train_rows, plain.train_rows + n]))
+    assert torch.equal(mirrored.val_rows, torch.cat([plain.val_rows, plain.val_rows + n]))
+    # a mirrored run says so in its config; a plain run's config has no "mirror" key (older runs resume)
+    tiny = {**TINY, "val_fraction": 0.2}
+    for flag in (False, True):
+        distill([orca_data], tmp_path / f"m{flag}.pt", DistillSpec(steps=2, mirror=flag, **tiny),
+                run_dir=tmp_path / f"m{flag}", progress=False)  # fmt: skip
+    spec_false = json.loads((tmp_path / "mFalse" / "config.json").read_text())["spec"]
+    spec_true = json.loads((tmp_path / "mTrue" / "config.json").read_text())["spec"]
+    assert "mirror" not in spec_false and spec_true["mirror"] is True
+    assert load_base_policy(tmp_path / "mTrue.pt").metadata["train_rows"] == 2 * plain.train_rows.numel()
+
+
 # ------------------------------------------------------------------------------------- CLI
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="socnav-mj")
@@ -309,6 +333,14 @@ def test_cli_collect_and_distill_print_one_json_object(tmp_path: Path, capsys) -
     assert base.policy.config.hidden_dim == 48 and base.policy.config.num_layers == 2
     command = base.metadata["command"]
     assert command[command.index("--hidden-dim") + 1] == "48" and command[command.index("--num-layers") + 1] == "2"
+    assert "--mirror" not in command
+    args = _parser().parse_args(["distill", "--data", str(data), "--out", str(tmp_path / "m.pt"), "--steps", "2",
+                                 "--batch", "8", "--run-dir", str(tmp_path / "run_m"), "--mirror", "--no-progress",
+                                 "--json"])  # fmt: skip
+    assert args.func(args) == 0
+    capsys.readouterr()
+    meta = load_base_policy(tmp_path / "m.pt").metadata
+    assert "--mirror" in meta["command"] and meta["spec"]["mirror"] is True
 
 
 # ------------------------------------------------------------------------------------- build-base

@@ -185,3 +185,55 @@ def test_spec_arrays_are_float32():
     for spec in env.observation_spec().values():
         assert isinstance(spec, specs.Array) and spec.dtype == np.float32
     assert socnav_mj.__version__
+
+
+def _reflect(points: np.ndarray, origin: np.ndarray, yaw: float, is_vector: bool) -> np.ndarray:
+    """World points (or vectors) reflected across the line through `origin` along heading `yaw`."""
+    c2, s2 = np.cos(2 * yaw), np.sin(2 * yaw)
+    m = np.array([[c2, s2], [s2, -c2]])
+    return points @ m.T if is_vector else origin + (points - origin) @ m.T
+
+
+def test_mirror_observation_is_the_reflected_scene():
+    """observe() of the scene reflected across the robot's heading equals mirror_observation(observe())."""
+    from socnav_mj.robots.base import RobotState
+
+    env = gymnasium.make("socnav_mj/Square30-v0", robot="holonomic").unwrapped
+    env.reset(seed=3)
+    for _ in range(6):
+        env.step(np.array([0.6, -0.4], dtype=np.float32))
+    task = env.task
+    task.robot_state = RobotState(task.robot_state.position, 0.7, task.robot_state.velocity)  # yaw off-axis
+    robot, peds, mask = task.observe(env.physics)
+    assert abs(robot[1]) > 0.1 and abs(robot[4]) > 0.05 and np.abs(peds[:, 1]).min() > 1e-3
+    p, yaw = task.robot_state.position.copy(), task.robot_state.yaw
+    task.robot_state = RobotState(p, yaw, _reflect(task.robot_state.velocity, p, yaw, True))
+    task.scenario.robot_goal = _reflect(np.asarray(task.scenario.robot_goal, float), p, yaw, False)
+    task.crowd.positions = _reflect(task.crowd.positions, p, yaw, False)
+    task.crowd.velocities = _reflect(task.crowd.velocities, p, yaw, True)
+    m_robot, m_peds, m_mask = task.observe(env.physics)
+    want = suite.mirror_observation({"robot": robot, "pedestrians": peds, "mask": mask})
+    np.testing.assert_allclose(m_robot, want["robot"], atol=1e-4)
+    np.testing.assert_allclose(m_peds, want["pedestrians"], atol=1e-4)
+    np.testing.assert_array_equal(m_mask, want["mask"])
+    # torch batches take the same signs
+    import torch
+
+    batch = {k: torch.as_tensor(v)[None].repeat(3, *([1] * v.ndim)) for k, v in
+             {"robot": robot, "pedestrians": peds, "mask": mask}.items()}  # fmt: skip
+    np.testing.assert_array_equal(suite.mirror_observation(batch)["robot"][2].numpy(), want["robot"])
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_mirrored_command_gives_the_mirrored_motion(robot):
+    """The robot's dynamics are left/right symmetric: the mirrored command gives the mirrored velocity."""
+    action = np.array([0.5, 0.8], dtype=np.float32)
+    velocities = []
+    for a in (action, suite.mirror_action(action)):
+        env = gymnasium.make("socnav_mj/Circle15-v0", robot=robot, num_pedestrians=0).unwrapped
+        env.reset(seed=0)
+        for _ in range(4):
+            obs, *_ = env.step(a)
+        velocities.append(obs["robot"][3:5].copy())
+    assert abs(velocities[0][1]) > 0.2  # it really moves sideways
+    np.testing.assert_allclose(velocities[1], suite.mirror_action(velocities[0]), atol=2e-3)

@@ -25,7 +25,7 @@ import torch
 from socnav_mj._paths import ASSETS_DIR
 from socnav_mj.pipeline.collect import CollectSpec, collect, resolve_expert, sha256_file
 from socnav_mj.pipeline.common import PipelineError, atomic_write_json, package_versions
-from socnav_mj.pipeline.distill import add_spec_args, distill, spec_from_args
+from socnav_mj.pipeline.distill import add_spec_args, distill, spec_flags, spec_from_args
 
 EXPERTS_DIR = ASSETS_DIR / "policies" / "experts"
 
@@ -129,7 +129,8 @@ def build_base(
         dspec = DistillSpec(steps=steps_distill)
     base = out / "base.pt"
     dcmd = ["socnav-mj", "distill", *[x for d in datasets for x in ("--data", d)], "--out", str(base),
-            "--steps", str(steps_distill), "--run-dir", str(out / "distill"), "--resume"]  # fmt: skip
+            "--steps", str(steps_distill), "--run-dir", str(out / "distill"), "--resume",
+            *(spec_flags(distill_args) if distill_args is not None else [])]  # fmt: skip
     dres = distill(datasets, base, dspec, run_dir=out / "distill", resume=True, progress=progress,
                    command=dcmd)  # fmt: skip
     result = {
@@ -186,12 +187,9 @@ def cmd_build_base(args: Any) -> int:
     command = ["socnav-mj", "build-base", "--algo", args.algo, "--seeds", *map(str, args.seeds),
                "--task", args.task, "--robot", args.robot, "--episodes-collect",
                str(args.episodes_collect), "--steps-distill", str(args.steps_distill), "--out", args.out,
-               "--collect-seed", str(args.collect_seed), "--envs", str(args.envs),
-               "--batch", str(args.batch), "--lr", str(args.lr), "--warmup", str(args.warmup),
-               "--checkpoint-every", str(args.checkpoint_every),
-               "--val-fraction", str(args.val_fraction)]  # fmt: skip
+               "--collect-seed", str(args.collect_seed), "--envs", str(args.envs), *spec_flags(args)]  # fmt: skip
     command += ["--steps-pretrain", str(args.steps_pretrain)] * (args.steps_pretrain is not None)
-    command += ["--retrain"] * args.retrain + ["--no-ema"] * args.no_ema
+    command += ["--retrain"] * args.retrain
     if args.experts_dir != str(EXPERTS_DIR):
         command += ["--experts-dir", args.experts_dir]
     if args.export:

@@ -17,6 +17,14 @@ Why these choices:
   optimiser, both torch Generators (minibatch indices and DDPM t/ε draws), the loss window and the CSV
   byte offsets, so `--resume` continues bit-identically to an uninterrupted run. `config.json` must
   match (datasets by sha256, all hyperparameters) or resume is refused.
+- **Mirror augmentation** (`--mirror`, off by default, the paper does not use it): every row is also
+  added reflected left <-> right (`socnav_mj.suite.mirror_observation` / `mirror_action`). Square30 and its
+  reward are symmetric, so a mirrored success is an equally good demonstration. Why: each expert seed
+  settles on a side of its own (QSM s0 passes an undecided head-on pedestrian on the left 98 % of the
+  time), and the distilled base keeps the pooled experts' side *probabilities* but spreads the minority
+  side's actions so thinly that it is no distinct mode (results/base/multimodality_probe.md). With the
+  mirror, every near-symmetric state has both sides in the data in equal measure. Train and held-out
+  rows stay split by whole episodes: an episode's mirror image is on the same side of the split.
 """
 
 from __future__ import annotations
@@ -85,6 +93,7 @@ class DistillSpec:
     gat_layers: int = 1
     hidden_dim: int = DiffusionConfig.hidden_dim  # the denoiser's defaults live in DiffusionConfig
     num_layers: int = DiffusionConfig.num_layers
+    mirror: bool = False  # add every row reflected left <-> right (module docstring)
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch < 1:
@@ -124,8 +133,11 @@ class Pool:
     sources: list[dict[str, Any]]
 
 
-def load_pool(paths: Sequence[str | Path], val_fraction: float, seed: int) -> Pool:
-    """Load, validate and pool datasets (pedestrian slots padded to the largest N)."""
+def load_pool(paths: Sequence[str | Path], val_fraction: float, seed: int, mirror: bool = False) -> Pool:
+    """Load, validate and pool datasets (pedestrian slots padded to the largest N).
+
+    With `mirror`, rows S..2S-1 are rows 0..S-1 reflected left <-> right, each in its original's split.
+    """
     if not paths:
         raise ValueError("distill needs at least one --data file")
     loaded = [load_dataset(p) for p in paths]
@@ -166,10 +178,20 @@ def load_pool(paths: Sequence[str | Path], val_fraction: float, seed: int) -> Po
     rng = np.random.default_rng(seed)
     val_eps = rng.permutation(unique)[:n_val]
     is_val = np.isin(episodes, val_eps)
+    train_rows, val_rows = np.flatnonzero(~is_val), np.flatnonzero(is_val)[:VAL_ROWS_MAX]
+    obs, action = {k: cat[k] for k in OBS_KEYS}, cat["action"]
+    if mirror:
+        from socnav_mj.suite import mirror_action, mirror_observation
+
+        n = action.shape[0]
+        flipped = mirror_observation(obs)
+        obs = {k: torch.cat([obs[k], flipped[k]]) for k in OBS_KEYS}
+        action = torch.cat([action, mirror_action(action)])
+        train_rows = np.concatenate([train_rows, train_rows + n])
+        val_rows = np.concatenate([val_rows[:VAL_ROWS_MAX // 2], val_rows[:VAL_ROWS_MAX // 2] + n])
     return Pool(
-        obs={k: cat[k] for k in OBS_KEYS}, action=cat["action"],
-        train_rows=torch.from_numpy(np.flatnonzero(~is_val)),
-        val_rows=torch.from_numpy(np.flatnonzero(is_val)[:VAL_ROWS_MAX]), sources=sources,
+        obs=obs, action=action, train_rows=torch.from_numpy(train_rows),
+        val_rows=torch.from_numpy(val_rows), sources=sources,
     )  # fmt: skip
 
 
@@ -248,8 +270,11 @@ def distill(
     run = Path(run_dir) if run_dir is not None else Path("runs") / "distill" / out.stem
     run.mkdir(parents=True, exist_ok=True)
     out.parent.mkdir(parents=True, exist_ok=True)
-    pool = load_pool(data, spec.val_fraction, spec.seed)
-    config = {"spec": json.loads(json.dumps(asdict(spec))),
+    pool = load_pool(data, spec.val_fraction, spec.seed, mirror=spec.mirror)
+    spec_json = json.loads(json.dumps(asdict(spec)))
+    if not spec.mirror:  # runs from before the flag existed keep an identical config (resumable)
+        del spec_json["mirror"]
+    config = {"spec": spec_json,
               "datasets": [{"sha256": s["sha256"], "steps": s["steps"]} for s in pool.sources],
               "encoder_config": spec.encoder_config(),
               "diffusion_config": json.loads(json.dumps(asdict(spec.diffusion_config())))}  # fmt: skip
@@ -414,6 +439,8 @@ def add_spec_args(p: Any, prefix: str = "") -> None:
     p.add_argument(f"--{prefix}num-layers", type=int, default=DistillSpec.num_layers,
                    help="denoiser hidden layers (DiffusionConfig.num_layers)")
     p.add_argument("--no-ema", action="store_true", help="save the raw weights instead of the EMA")
+    p.add_argument("--mirror", action="store_true",
+                   help="also train on every row reflected left <-> right (not in the paper; see distill.py)")
 
 
 def register(sub: Any) -> None:
@@ -440,7 +467,18 @@ def spec_from_args(args: Any, steps: int, seed: int) -> DistillSpec:
     return DistillSpec(steps=steps, batch=args.batch, seed=seed, lr=args.lr, warmup=args.warmup,
                        ema=not args.no_ema, checkpoint_every=args.checkpoint_every,
                        val_fraction=args.val_fraction, hidden_dim=args.hidden_dim,
-                       num_layers=args.num_layers)  # fmt: skip
+                       num_layers=args.num_layers, mirror=args.mirror)  # fmt: skip
+
+
+def spec_flags(args: Any) -> list[str]:
+    """The `add_spec_args` flags of parsed `args`, as a command line records them (size flags if not default)."""
+    flags = ["--batch", str(args.batch), "--lr", str(args.lr), "--warmup", str(args.warmup),
+             "--checkpoint-every", str(args.checkpoint_every), "--val-fraction", str(args.val_fraction)]  # fmt: skip
+    flags += ["--no-ema"] * args.no_ema + ["--mirror"] * args.mirror
+    for flag, value, default in (("--hidden-dim", args.hidden_dim, DistillSpec.hidden_dim),
+                                 ("--num-layers", args.num_layers, DistillSpec.num_layers)):
+        flags += [flag, str(value)] if value != default else []
+    return flags
 
 
 def cmd_distill(args: Any) -> int:
@@ -448,13 +486,7 @@ def cmd_distill(args: Any) -> int:
     spec = spec_from_args(args, args.steps, args.seed)
     command = ["socnav-mj", "distill", *[x for d in args.data for x in ("--data", d)],
                "--out", str(args.out), "--steps", str(args.steps), "--seed", str(args.seed),
-               "--batch", str(args.batch), "--lr", str(args.lr), "--warmup", str(args.warmup),
-               "--checkpoint-every", str(args.checkpoint_every),
-               "--val-fraction", str(args.val_fraction)]  # fmt: skip
-    command += ["--no-ema"] * args.no_ema
-    for flag, value, default in (("--hidden-dim", args.hidden_dim, DistillSpec.hidden_dim),
-                                 ("--num-layers", args.num_layers, DistillSpec.num_layers)):
-        command += [flag, str(value)] if value != default else []
+               *spec_flags(args)]  # fmt: skip
     if args.run_dir:
         command += ["--run-dir", str(args.run_dir)]
     result = distill(args.data, args.out, spec, run_dir=args.run_dir, resume=args.resume,
@@ -472,4 +504,5 @@ def cmd_distill(args: Any) -> int:
     return 0
 
 
-__all__ = ["DistillSpec", "Pool", "build_policy", "distill", "load_pool", "register", "val_loss"]
+__all__ = ["DistillSpec", "Pool", "build_policy", "distill", "load_pool", "register", "spec_flags",
+           "val_loss"]

@@ -17,6 +17,8 @@ from socnav_mj.suite.socnav import (
     build_physics,
     make_environment,
     make_task,
+    mirror_action,
+    mirror_observation,
 )
 
 ALL_TASKS: tuple[str, ...] = tuple(task_files())
@@ -47,4 +49,6 @@ __all__ = [
     "load_config",
     "make_environment",
     "make_task",
+    "mirror_action",
+    "mirror_observation",
 ]

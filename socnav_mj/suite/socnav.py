@@ -50,6 +50,40 @@ PEDESTRIAN_COLORS = np.array(
 )
 
 
+# Reflection across the robot's x axis (left <-> right): sign of each observation/action component.
+# Robot (goal x, goal y, goal heading, velocity x, velocity y), pedestrian (dx, dy, dvx, dvy), action
+# (vx, vy), all in the robot frame. Without a convention, a scene and its mirror image are equally likely
+# in every scenario here (random circle/square/corridor positions) and the reward is the same, so a
+# mirrored successful (observation, action) pair is as good a demonstration as the original.
+ROBOT_MIRROR_SIGNS = (1.0, -1.0, -1.0, 1.0, -1.0)
+PEDESTRIAN_MIRROR_SIGNS = (1.0, -1.0, 1.0, -1.0)
+ACTION_MIRROR_SIGNS = (1.0, -1.0)
+
+
+def _flip(x, signs):
+    """x * signs on the last axis, for numpy arrays and torch tensors alike (dtype kept)."""
+    if isinstance(x, np.ndarray):
+        return x * np.asarray(signs, dtype=x.dtype)
+    import torch
+
+    return x * torch.as_tensor(signs, dtype=x.dtype, device=x.device)
+
+
+def mirror_observation(obs):
+    """The robot-frame observation of the scene reflected across the robot's heading (left <-> right).
+
+    Works on single observations and batches, numpy or torch; the mask is unchanged.
+    """
+    return {"robot": _flip(obs["robot"], ROBOT_MIRROR_SIGNS),
+            "pedestrians": _flip(obs["pedestrians"], PEDESTRIAN_MIRROR_SIGNS),
+            "mask": obs["mask"].copy() if isinstance(obs["mask"], np.ndarray) else obs["mask"].clone()}  # fmt: skip
+
+
+def mirror_action(action):
+    """A robot-frame velocity command reflected across the robot's heading (lateral part negated)."""
+    return _flip(action, ACTION_MIRROR_SIGNS)
+
+
 class Physics(dm_mujoco.Physics):
     """MuJoCo physics of one scene: a robot, `num_pedestrians` mocap cylinders and a goal."""
 

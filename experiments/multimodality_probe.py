@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import shlex
 import sys
 from pathlib import Path
@@ -64,6 +65,7 @@ BASES = {
     "single-seed QSM base s1": POLICIES / "base_qsm_single_s1.pt",
     "single-seed QSM base s2": POLICIES / "base_qsm_single_s2.pt",
     "multi-seed SAC base": POLICIES / "base_sac_multiseed.pt",
+    "multi-seed QSM base, mirrored data": POLICIES / "base_qsm_multiseed_mirror.pt",
 }
 EXPERTS = {f"{algo.upper()} expert s{s}": POLICIES / "experts" / f"{algo}_s{s}.pt"
            for algo in ("qsm", "sac") for s in range(3)}  # fmt: skip
@@ -218,6 +220,8 @@ def main() -> None:
     ap.add_argument("--states", type=int, default=24)
     ap.add_argument("--extra-base", action="append", default=[], metavar="NAME=PATH",
                     help="probe another base too (e.g. a longer distillation), shown as NAME")
+    ap.add_argument("--plot", action="append", default=[], metavar="NAME",
+                    help="also plot this policy's made-head-on states (<out stem>_made_head_on_<name>.png)")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "base" / "multimodality_probe.json")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -232,6 +236,9 @@ def main() -> None:
         extra[name] = Path(path).resolve()
     decoders = [Decoder(n, p, noise, is_base=True) for n, p in {**BASES, **extra}.items()]
     decoders += [Decoder(n, p, noise, is_base=False) for n, p in EXPERTS.items()]
+    unknown = [n for n in args.plot if n not in {d.name for d in decoders}]
+    if unknown:
+        raise SystemExit(f"--plot names no probed policy: {unknown}")
     real = find_states(decoders[0].policy, "Corridor5", "holonomic", args.states, 500)
     result = probe(decoders, real)
     meta = {"command": "python experiments/multimodality_probe.py " + shlex.join(sys.argv[1:]),
@@ -242,17 +249,21 @@ def main() -> None:
     md = markdown(result, meta)
     args.out.with_suffix(".md").write_text(md)
     plot(result, args.out.with_suffix(".png"))
-    base = decoders[0]  # the shipped multi-seed QSM base: its made-head-on states, as multimodality.py plots
-    shown = []
-    for i, st in enumerate(real):
-        obs = made_head_on(st["obs"], st["ped"])
-        acts = base.actions(obs, 200 + i)
-        shown.append({**st, "obs": obs, "yaw": ROBOT_FRAME_YAW, "actions": acts,
-                      "stats": mode_stats(acts, ROBOT_FRAME_YAW)})  # fmt: skip
-    two = result[base.name]["made_head_on_two_modes"]
-    plot_states(shown, noise.numpy(), args.out.with_name(args.out.stem + "_made_head_on.png"),
-                f"{base.name}, Corridor5 oncoming states made head-on: {two}/{len(shown)} with two modes "
-                "(robot frame, forward up)")  # fmt: skip
+    # made-head-on states of the shipped multi-seed QSM base (as multimodality.py plots), plus any --plot
+    by_name = {d.name: d for d in decoders}
+    for k, name in enumerate(dict.fromkeys([decoders[0].name, *args.plot])):
+        dec = by_name[name]
+        shown = []
+        for i, st in enumerate(real):
+            obs = made_head_on(st["obs"], st["ped"])
+            acts = dec.actions(obs, 200 + i)
+            shown.append({**st, "obs": obs, "yaw": ROBOT_FRAME_YAW, "actions": acts,
+                          "stats": mode_stats(acts, ROBOT_FRAME_YAW)})  # fmt: skip
+        two = result[name]["made_head_on_two_modes"]
+        suffix = "_made_head_on" + ("" if k == 0 else "_" + re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_"))
+        plot_states(shown, noise.numpy(), args.out.with_name(args.out.stem + suffix + ".png"),
+                    f"{name}, Corridor5 oncoming states made head-on: {two}/{len(shown)} with two modes "
+                    "(robot frame, forward up)")  # fmt: skip
     print(md)
 
 

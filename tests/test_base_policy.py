@@ -136,7 +136,19 @@ def test_checksum_detects_a_changed_weight(tmp_path) -> None:
 SHIPPED_BASES = [  # the paper's three base conditions (Sec. V-C 3); single-seed QSM: one model per expert seed
     ("base_qsm_multiseed.pt", 3), ("base_sac_multiseed.pt", 3),
     ("base_qsm_single.pt", 1), ("base_qsm_single_s1.pt", 1), ("base_qsm_single_s2.pt", 1),
+    ("base_qsm_multiseed_mirror.pt", 3),  # the multi-seed QSM recipe + mirror augmentation (not in the paper)
 ]
+
+
+def test_only_the_mirror_base_was_trained_on_mirrored_data() -> None:
+    """The mirrored base differs from the paper-recipe one only by `--mirror` (same data, steps, seed)."""
+    plain = load_base_policy(DEFAULT_BASE.with_name("base_qsm_multiseed.pt")).metadata
+    mirrored = load_base_policy(DEFAULT_BASE.with_name("base_qsm_multiseed_mirror.pt")).metadata
+    assert mirrored["spec"].pop("mirror") is True and "mirror" not in plain["spec"]
+    assert mirrored["spec"] == plain["spec"]
+    assert [d["sha256"] for d in mirrored["datasets"]] == [d["sha256"] for d in plain["datasets"]]
+    assert mirrored["train_rows"] == 2 * plain["train_rows"]
+    assert DEFAULT_BASE.name == "base_qsm_multiseed.pt"  # the default (and every DSRL result) stays the paper's
 
 
 @pytest.mark.parametrize(("name", "n_experts"), SHIPPED_BASES)

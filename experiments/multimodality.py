@@ -5,7 +5,9 @@ both ways past an oncoming pedestrian. Protocol:
 - states: roll the unsteered base (episode-seeded noise, as base_policy_eval.py) in Corridor5 on the test
   seeds; the first step of each episode where a pedestrian is *oncoming ahead* is kept (relative
   positions in world axes, corridor along +y): 0.8 m <= y_rel <= 3.5 m, |x_rel| <= 0.6 m, relative velocity y < -0.8 m/s (walking towards the robot),
-  goal still ahead (gy > 1.5 m);
+  goal still ahead (gy > 1.5 m); with `--max-lateral-speed V`, the first such step at which the robot also
+  moves sideways (world x) slower than V m/s, i.e. has not yet committed to a side (the plain selection's
+  states mostly have: the side is picked in the first steps, while the pedestrians still stand);
 - at each state decode 256 noises w ~ N(0, I) (one fixed draw, shared by all states) with DDIM-5;
 - lateral component: the action (a velocity command in the robot frame, whose x axis points along the
   corridor since the robot starts with yaw pi/2) rotated into world axes; its world x component is the
@@ -22,7 +24,7 @@ both ways past an oncoming pedestrian. Protocol:
 Writes results/base/multimodality.json and multimodality.png (scene, action scatter, and the noise plane
 coloured by the side each noise leads to: the partition DSRL's noise policy chooses from).
 
-    python experiments/multimodality.py [--base PATH] [--states 24] [--robot holonomic]
+    python experiments/multimodality.py [--base PATH] [--states 24] [--robot holonomic] [--max-lateral-speed V]
 """
 
 from __future__ import annotations
@@ -71,7 +73,9 @@ def oncoming(obs: dict[str, np.ndarray], yaw: float) -> int | None:
     return best
 
 
-def find_states(base: BasePolicy, task: str, robot: str, want: int, max_episodes: int) -> list[dict]:
+def find_states(base: BasePolicy, task: str, robot: str, want: int, max_episodes: int,
+                max_lateral_speed: float | None = None) -> list[dict]:
+    """First oncoming state of each episode (optionally: first one with the robot not sidestepping)."""
     from socnav_mj.gym import SocNavEnv
 
     env = SocNavEnv(task=task, robot=robot)
@@ -83,7 +87,8 @@ def find_states(base: BasePolicy, task: str, robot: str, want: int, max_episodes
         while not done:
             yaw = float(env.task.robot_state.yaw)
             i = oncoming(obs, yaw)
-            if i is not None:
+            lateral = abs(float(to_world(obs["robot"][3:5], yaw)[0]))  # robot's world-x (sideways) speed
+            if i is not None and (max_lateral_speed is None or lateral < max_lateral_speed):
                 states.append({"seed": seed, "step": step, "ped": i, "yaw": yaw,
                                "obs": {k: v.copy() for k, v in obs.items()}})  # fmt: skip
                 break
@@ -182,11 +187,13 @@ def main() -> None:
     ap.add_argument("--robot", default="holonomic")
     ap.add_argument("--states", type=int, default=24)
     ap.add_argument("--max-episodes", type=int, default=500)
+    ap.add_argument("--max-lateral-speed", type=float, default=None, metavar="V",
+                    help="keep only states where the robot moves sideways slower than V m/s (not yet committed)")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "base" / "multimodality.json")
     args = ap.parse_args()
     torch.set_num_threads(1)
     base = load_base_policy(args.base)
-    states = find_states(base, args.task, args.robot, args.states, args.max_episodes)
+    states = find_states(base, args.task, args.robot, args.states, args.max_episodes, args.max_lateral_speed)
     if not states:
         raise SystemExit("no state with an oncoming pedestrian ahead was found")
     noise = torch.randn(N_NOISE, 2, generator=torch.Generator().manual_seed(0))
@@ -198,6 +205,7 @@ def main() -> None:
     result = {
         "base": str(args.base), "base_checksum": base.checksum(), "task": args.task, "robot": args.robot,
         "noises_per_state": N_NOISE, "noise": "one fixed draw N(0, I), generator seed 0",
+        "max_lateral_speed": args.max_lateral_speed,
         "criterion": f"left a_x<-{SIDE_MARGIN}, right a_x>{SIDE_MARGIN}; two modes if both >= "
                      f"{MIN_SHARE:.0%} and the density of |a_x|<={SIDE_MARGIN} <= {MAX_GAP_RATIO} x the densest "
                      f"{2 * SIDE_MARGIN}-wide window of the less crowded side",
@@ -212,8 +220,9 @@ def main() -> None:
     }  # fmt: skip
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
-    title = (f"{args.task}/{args.robot}: {len(two)}/{len(states)} oncoming-pedestrian states with two modes "
-             f"(pass left / pass right), 256 noises each")
+    undecided = "" if args.max_lateral_speed is None else f" (robot sideways < {args.max_lateral_speed} m/s)"
+    title = (f"{args.task}/{args.robot}: {len(two)}/{len(states)} oncoming-pedestrian states{undecided} with two "
+             f"modes (pass left / pass right), 256 noises each")
     plot(states, noise.numpy(), args.out.with_suffix(".png"), title)
     print(json.dumps({k: result[k] for k in ("states", "states_with_two_modes", "share_two_modes",
                                               "median_minority_share")}))  # fmt: skip

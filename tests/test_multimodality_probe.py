@@ -92,3 +92,25 @@ def test_goal_frame_rotation_and_oncoming_selection() -> None:
     peds = np.array([[[*ped_pos, *(-1.2 * u)]], [[*ped_pos, *(1.2 * u)]]], np.float32)
     obs = {"robot": robot, "pedestrians": peds, "mask": np.ones((2, 1), np.float32)}
     np.testing.assert_array_equal(dm.oncoming_rows(obs), [0])
+
+
+def test_undecided_selection_keeps_only_states_without_a_sidestep() -> None:
+    """--max-lateral-speed: the first oncoming state per episode with the robot not yet moving sideways."""
+    from multimodality import find_states, oncoming, to_world
+
+    from socnav_mj.policies.base import DEFAULT_BASE, load_base_policy
+
+    if not DEFAULT_BASE.is_file():
+        pytest.skip("no shipped base")
+    base = load_base_policy(DEFAULT_BASE)
+    first = {s["seed"]: s for s in find_states(base, "Corridor5", "holonomic", 6, 30)}
+    undecided = find_states(base, "Corridor5", "holonomic", 2, 30, max_lateral_speed=0.15)
+    assert len(undecided) == 2  # rare for this base: 2 of the first 30 episodes
+    for st in undecided:
+        assert abs(to_world(st["obs"]["robot"][3:5], st["yaw"])[0]) < 0.15
+        assert oncoming(st["obs"], st["yaw"]) == st["ped"]
+        if st["seed"] in first:  # the same episode (same noise stream), so never earlier than the plain pick
+            assert st["step"] >= first[st["seed"]]["step"]
+    sidestepping = [s for s in first.values() if abs(to_world(s["obs"]["robot"][3:5], s["yaw"])[0]) >= 0.15]
+    assert sidestepping, "the plain selection is mostly already sidestepping, so the filter must change it"
+    assert find_states(base, "Corridor5", "holonomic", 3, 4, max_lateral_speed=0.0) == []

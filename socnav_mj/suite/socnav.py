@@ -53,7 +53,7 @@ PEDESTRIAN_COLORS = np.array(
 # Reflection across the robot's x axis (left <-> right): sign of each observation/action component.
 # Robot (goal x, goal y, goal heading, velocity x, velocity y), pedestrian (dx, dy, dvx, dvy), action
 # (vx, vy), all in the robot frame. In Square30 and Circle15 a scene and its mirror image are equally
-# likely (random positions, symmetric ORCA crowd, no walls) and earn the same reward, so a mirrored
+# likely (random positions, no walls; ORCA itself has no side rule) and earn the same reward, so a mirrored
 # successful (observation, action) pair is as good a demonstration as the original; the corridor
 # conventions (keep left/right, designated area) are what break the symmetry there.
 ROBOT_MIRROR_SIGNS = (1.0, -1.0, -1.0, 1.0, -1.0)

@@ -427,16 +427,16 @@ def _nan_none(v: float) -> float | None:
 
 
 # ---------------------------------------------------------------------------------- CLI
-def add_spec_args(p: Any, prefix: str = "") -> None:
+def add_spec_args(p: Any) -> None:
     """Hyperparameter flags shared by distill and build-base."""
-    p.add_argument(f"--{prefix}batch", type=int, default=256)
-    p.add_argument(f"--{prefix}lr", type=float, default=3e-4)
-    p.add_argument(f"--{prefix}warmup", type=int, default=500)
-    p.add_argument(f"--{prefix}checkpoint-every", type=int, default=1000, help="steps between checkpoints")
-    p.add_argument(f"--{prefix}val-fraction", type=float, default=0.05, help="held-out episodes")
-    p.add_argument(f"--{prefix}hidden-dim", type=int, default=DistillSpec.hidden_dim,
+    p.add_argument("--batch", type=int, default=DistillSpec.batch)
+    p.add_argument("--lr", type=float, default=DistillSpec.lr)
+    p.add_argument("--warmup", type=int, default=DistillSpec.warmup)
+    p.add_argument("--checkpoint-every", type=int, default=DistillSpec.checkpoint_every, help="steps between checkpoints")
+    p.add_argument("--val-fraction", type=float, default=DistillSpec.val_fraction, help="held-out episodes")
+    p.add_argument("--hidden-dim", type=int, default=DistillSpec.hidden_dim,
                    help="denoiser MLP width (DiffusionConfig.hidden_dim)")
-    p.add_argument(f"--{prefix}num-layers", type=int, default=DistillSpec.num_layers,
+    p.add_argument("--num-layers", type=int, default=DistillSpec.num_layers,
                    help="denoiser hidden layers (DiffusionConfig.num_layers)")
     p.add_argument("--no-ema", action="store_true", help="save the raw weights instead of the EMA")
     p.add_argument("--mirror", action="store_true",

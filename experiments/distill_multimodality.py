@@ -42,10 +42,10 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "experiments"))
 
 from multimodality import N_NOISE, mode_stats  # noqa: E402
+from multimodality_probe import Decoder  # noqa: E402
 
 from socnav_mj.algos.replay import obs_to_torch  # noqa: E402
 from socnav_mj.pipeline.collect import load_dataset  # noqa: E402
-from socnav_mj.pipeline.pretrain import load_expert  # noqa: E402
 from socnav_mj.policies.base import load_base_policy  # noqa: E402
 
 LATERAL_YAW = np.pi / 2  # mode_stats rotates by a yaw; pi/2 maps goal-frame left (+y) to its "left"
@@ -81,12 +81,14 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     base = load_base_policy(args.base)
+    noise = torch.randn(N_NOISE, 2, generator=torch.Generator().manual_seed(0))
     samplers = {}
     for spec in args.samplers:
         spacing, _, steps = spec.partition(":")
         samplers[spec] = base.policy.with_sampler(int(steps), spacing)
-    experts = [load_expert(p) for p in args.experts]
-    if any(e.algo != "qsm" for e in experts):
+    # the probe's decoder: 256 DDPM-chain samples per state, chain seeded 7_000_001 + 97·state + expert
+    experts = [Decoder(p.stem, p, noise, is_base=False, seed_offset=7_000_001) for p in args.experts]
+    if any(e.policy.algo != "qsm" for e in experts):
         raise SystemExit("--experts must be QSM experts (a SAC expert acts deterministically: no distribution)")
     pools = []
     for path in args.data:
@@ -99,7 +101,6 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     picks = np.sort(rng.choice(total, size=min(args.states, total), replace=False))
     offsets = np.cumsum([0] + [len(r) for _, _, r in pools])
-    noise = torch.randn(N_NOISE, 2, generator=torch.Generator().manual_seed(0))
     per_state = []
     for i, p in enumerate(picks):
         d = int(np.searchsorted(offsets, p, "right") - 1)
@@ -111,10 +112,7 @@ def main() -> None:
         obs_t, _ = obs_to_torch(batch)
         base_a = {k: rotate(dp.sample(obs_t, noise=noise).numpy().astype(np.float64), heading)
                   for k, dp in samplers.items()}
-        expert_a = []
-        for j, e in enumerate(experts):
-            e.agent.generator.manual_seed(7_000_001 + 97 * i + j)
-            expert_a.append(rotate(np.asarray(e.act(batch, deterministic=True), np.float64), heading))
+        expert_a = [rotate(e.actions(state, 97 * i + j), heading) for j, e in enumerate(experts)]
         pooled = np.concatenate(expert_a)
         per_state.append({
             "dataset": str(path), "row": row,

@@ -100,6 +100,12 @@ def find_states(base: BasePolicy, task: str, robot: str, want: int, max_episodes
     return states
 
 
+def decode_noises(base: BasePolicy, obs: dict[str, np.ndarray], noise: torch.Tensor) -> np.ndarray:
+    """The base's action at one state for every row of `noise` (M, 2): one batched DDIM decode."""
+    obs_t, _ = obs_to_torch({k: np.repeat(v[None], len(noise), 0) for k, v in obs.items()})
+    return base.act_torch(obs_t, noise).numpy()
+
+
 def side_gap(x: np.ndarray) -> tuple[float, float, float]:
     """(left peak density, right peak density, middle density / lower peak) of a 1-D sample.
 
@@ -198,8 +204,7 @@ def main() -> None:
         raise SystemExit("no state with an oncoming pedestrian ahead was found")
     noise = torch.randn(N_NOISE, 2, generator=torch.Generator().manual_seed(0))
     for st in states:
-        obs_t, _ = obs_to_torch({k: np.repeat(v[None], N_NOISE, 0) for k, v in st["obs"].items()})
-        st["actions"] = base.act_torch(obs_t, noise).numpy()
+        st["actions"] = decode_noises(base, st["obs"], noise)
         st["stats"] = mode_stats(st["actions"], st["yaw"])
     two = [s for s in states if s["stats"]["two_modes"]]
     result = {

@@ -50,10 +50,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "experiments"))
 
-from multimodality import N_NOISE, SIDE_MARGIN, find_states, mode_stats  # noqa: E402
+from multimodality import N_NOISE, SIDE_MARGIN, decode_noises, find_states, mode_stats  # noqa: E402
 from multimodality import plot as plot_states  # noqa: E402
 
-from socnav_mj.algos.replay import obs_to_torch  # noqa: E402
 from socnav_mj.pipeline.pretrain import load_expert  # noqa: E402
 from socnav_mj.policies.base import load_base_policy  # noqa: E402
 from socnav_mj.suite import mirror_observation as mirror  # noqa: E402  (left <-> right)
@@ -93,18 +92,19 @@ def made_head_on(obs: dict[str, np.ndarray], ped: int) -> dict[str, np.ndarray]:
 class Decoder:
     """256 actions at one state: the fixed noise draw for a base, 256 chain samples for an expert."""
 
-    def __init__(self, name: str, path: Path, noise: torch.Tensor, is_base: bool) -> None:
+    def __init__(self, name: str, path: Path, noise: torch.Tensor, is_base: bool,
+                 seed_offset: int = 1_000_003) -> None:
         self.name, self.path, self.noise, self.is_base = name, path, noise, is_base
         self.policy = load_base_policy(path) if self.is_base else load_expert(path)
         self.samples = N_NOISE if (self.is_base or self.policy.algo == "qsm") else 1
+        self.seed_offset = seed_offset  # a QSM expert's chain is seeded seed_offset + state_index
 
     def actions(self, obs: dict[str, np.ndarray], state_index: int) -> np.ndarray:
-        batch = {k: np.repeat(v[None], self.samples, 0) for k, v in obs.items()}
         if self.is_base:
-            obs_t, _ = obs_to_torch(batch)
-            return self.policy.act_torch(obs_t, self.noise).numpy()
+            return decode_noises(self.policy, obs, self.noise)
         if self.policy.algo == "qsm":
-            self.policy.agent.generator.manual_seed(1_000_003 + state_index)
+            self.policy.agent.generator.manual_seed(self.seed_offset + state_index)
+        batch = {k: np.repeat(v[None], self.samples, 0) for k, v in obs.items()}
         return np.asarray(self.policy.act(batch, deterministic=True), np.float64)
 
 

@@ -1,12 +1,13 @@
 # The two commands a newcomer runs on a fresh machine: `make demo` and `make test`.
-# Each builds .venv from nothing when it is missing (torch pinned to the CPU build on disk).
+# Each builds .venv from nothing when it is missing (torch pinned to the CPU build on disk) and checks
+# offscreen rendering first; run as root on Debian/Ubuntu, it installs the GL libraries if none works.
+# MUJOCO_GL is not set here: socnav_mj picks EGL, then OSMesa (an explicit MUJOCO_GL is respected).
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-export MUJOCO_GL ?= osmesa
-export PYOPENGL_PLATFORM ?= $(MUJOCO_GL)
+GL_PACKAGES := libegl1 libgl1-mesa-dri libosmesa6
 
-.PHONY: venv demo test lint bench clean
+.PHONY: venv rendering demo test lint bench clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -17,12 +18,26 @@ $(BIN)/.installed: pyproject.toml
 
 venv: $(BIN)/.installed
 
-demo: venv
+# One frame rendered with the backend socnav_mj selects; if that fails and we may install packages,
+# install the Mesa GL libraries and check again (otherwise the error names the packages to install).
+rendering: venv
+	@$(BIN)/socnav-mj check-rendering 2>/dev/null || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "installing offscreen rendering libraries: $(GL_PACKAGES)"; \
+	    DEBIAN_FRONTEND=noninteractive apt-get update -qq && \
+	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(GL_PACKAGES) >/dev/null; \
+	  fi; \
+	  $(BIN)/socnav-mj check-rendering; }
+
+demo: rendering
 	$(BIN)/python -m socnav_mj.demo --out runs/demo
 
-test: venv
+test: rendering
 	$(BIN)/ruff check socnav_mj tests benchmarks assets
 	$(BIN)/python -m pytest tests
+
+lint: venv
+	$(BIN)/ruff check socnav_mj tests benchmarks assets experiments
 
 bench: venv
 	$(BIN)/pip install --quiet -e '.[bench]' torch==2.13.0

@@ -14,6 +14,8 @@ import time
 
 import numpy as np
 
+from socnav_mj.rendering import RenderingUnavailableError
+
 
 def _make_env_factory(task: str, robot: str | None, dynamics: str | None, **extra):
     from socnav_mj.gym import SocNavEnv
@@ -97,6 +99,16 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_check_rendering(args) -> int:
+    """Render one small frame with the selected backend (exit 2 with what to install if none)."""
+    from socnav_mj.rendering import check_rendering
+
+    backend = check_rendering()  # RenderingUnavailableError is a RuntimeError: caught in main
+    print(json.dumps({"mujoco_gl": backend.name, "reason": backend.reason}) if args.json else
+          f"offscreen rendering works: MUJOCO_GL={backend.name} ({backend.reason})")
+    return 0
+
+
 def cmd_render(args) -> int:
     from socnav_mj.eval.video import render_episode, write_mp4
     from socnav_mj.gym import SocNavEnv
@@ -157,6 +169,10 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--json", action="store_true")
     rd.set_defaults(func=cmd_render)
 
+    cr = sub.add_parser("check-rendering", help="check that offscreen rendering works here")
+    cr.add_argument("--json", action="store_true")
+    cr.set_defaults(func=cmd_check_rendering)
+
     bench = sub.add_parser("bench", help="throughput benchmarks")
     bench_sub = bench.add_subparsers(dest="what", required=True)
     be = bench_sub.add_parser("env", help="environment steps per second on one core")
@@ -179,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, FileNotFoundError, RenderingUnavailableError) as exc:
         print(f"socnav-mj {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

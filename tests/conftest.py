@@ -1,6 +1,5 @@
-"""Test-wide set-up: a headless GL backend before anything imports mujoco."""
+"""Test-wide set-up.
 
-import os
-
-os.environ.setdefault("MUJOCO_GL", "osmesa")
-os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+Nothing to set for rendering: `import socnav_mj` selects a working offscreen backend (EGL, then
+OSMesa) unless MUJOCO_GL is set, exactly as it does for a user.
+"""

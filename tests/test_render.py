@@ -1,4 +1,4 @@
-"""Offscreen rendering (osmesa on CPU CI) and mp4 output."""
+"""Offscreen rendering (the backend socnav_mj selects: EGL, then OSMesa) and mp4 output."""
 
 from __future__ import annotations
 

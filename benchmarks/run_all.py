@@ -34,7 +34,7 @@ def bench_env() -> None:
     out = {"load_average": os.getloadavg(), "rows": rows,
            "crowdnav_reference_steps_per_s": crowdnav_reference,
            "note": "CrowdNav reference: its own crowd_sim env with ORCA humans on this machine kind "
-                   "(issue 2); bare physics and crowd costs are measured in the same run"}
+                   "; bare physics and crowd costs are measured in the same run"}
     (RESULTS / "env.json").write_text(json.dumps(out, indent=1))
 
 

@@ -6,8 +6,8 @@
 DSRL's performance-preservation argument is that every noise decodes to an action of the base's
 repertoire. If that holds, steering cannot cost much success even before the critics are accurate.
 This plays the frozen base (mecanum rover) with w ~ clip(s * N(0, I), -3, 3) for several scales s
-(s = 1 is the base itself; s = 3 puts most noises near the box edge, where the DSRL actor drifted in
-session 2) on the same validation seeds, so the rows differ only in the noise scale.
+(s = 1 is the base itself; s = 3 puts most noises near the box edge, where an early DSRL actor
+drifted) on the same validation seeds, so the rows differ only in the noise scale.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Evidence for issue 5: the shipped base policy on the paper's evaluation tasks, and against its experts.
+"""Evidence for the base policy (paper Sec. IV-B): the shipped base policy on the paper's evaluation tasks, and against its experts.
 
 What it measures (all on the 500 fixed test seeds 1000..1499 unless --episodes says otherwise):
 1. The unsteered base (w ~ N(0, I)) on Circle15 and Corridor5, holonomic and mecanum: success, collision,

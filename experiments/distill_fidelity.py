@@ -1,4 +1,4 @@
-"""How faithfully does DDPM distillation reproduce its demonstrator? (issue 5: base within 5 points).
+"""How faithfully does DDPM distillation reproduce its demonstrator? (target: the base within 5 points).
 
 Trains one base with `socnav_mj.pipeline.distill` on a collected dataset (architecture/steps from the
 flags), then measures on the dataset's held-out episodes the open-loop action error |a_base - a_demo|

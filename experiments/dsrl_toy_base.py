@@ -1,6 +1,6 @@
 """A toy diffusion base policy for developing and testing DSRL before the shipped base exists.
 
-Why: DSRL needs a frozen diffusion policy to steer. The real one (multi-seed QSM, issue 5) takes hours;
+Why: DSRL needs a frozen diffusion policy to steer. The real one (multi-seed QSM) takes hours;
 this distils a few thousand (obs, action) pairs from CrowdNav's ORCA robot on the holonomic robot into
 a small `DiffusionPolicy` in a couple of minutes. To give the noise something to steer, half of the
 episodes are driven by ORCA towards a goal shifted sideways (left or right, chosen per episode), so the

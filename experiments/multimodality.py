@@ -19,8 +19,8 @@ both ways past an oncoming pedestrian. Protocol:
   and fails; two groups of pass-left and pass-right actions with few in between pass. Windows use the
   middle band's width, so both densities are measured at one resolution; a window may reach past -1/+1,
   so actions saturated at a full sidestep count as a mode.
-  (Until session 6 this read "Ashman's D of the 2-means split of a_x > 2", which a hard split passes for
-  almost any sample: a single Gaussian gives D ~ 2.7, a uniform ~ 3.4. The probe's tests caught it.)
+  (Ashman's D of a 2-means split is not used: a hard split passes D > 2 for almost any sample -- a
+  single Gaussian gives D ~ 2.7, a uniform ~ 3.4.)
 Writes results/base/multimodality.json and multimodality.png (scene, action scatter, and the noise plane
 coloured by the side each noise leads to: the partition DSRL's noise policy chooses from).
 

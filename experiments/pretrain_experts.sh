@@ -11,11 +11,11 @@
 # bit-exactly. After its training, each job evaluates its final expert on the 500 test seeds
 # (runs/experts/<run>/test_eval.json); experiments/plot_experts.py then draws the curves and tables.
 #
-# Session 2 (runs/experts_v3): baselines/{sac,qsm}.toml unchanged, no overrides. Two budget choices are
-# now in those files: the warm-up steps (learning_starts: SAC 5e3, QSM 1e4) play CrowdNav's ORCA
+# The shipped experts (runs/experts_v3): baselines/{sac,qsm}.toml unchanged, no overrides. Two budget
+# choices are in those files: the warm-up steps (learning_starts: SAC 5e3, QSM 1e4) play CrowdNav's ORCA
 # demonstrator instead of uniform noise, and a progress reward 0.1 (d_goal(s) - d_goal(s')) is
-# added to the replayed reward (see socnav_mj/pipeline/pretrain.py). Session 1's runs (runs/experts,
-# random warm-up, sparse reward, 8k steps) reached 0 % success; results/experts/summary.md keeps them.
+# added to the replayed reward (see socnav_mj/pipeline/pretrain.py). Runs with a
+# random warm-up (runs/experts, sparse reward, 8k steps) reached 0 % success; results/experts/summary.md keeps them.
 # ALGOS picks the waves (QSM first: the base policy is built from it). On a quiet machine a QSM
 # process does ~15 updates/s with 3 running at once on 2 cores.
 set -euo pipefail

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 2/3 evidence: reference robots on the fixed test seeds, and the dynamics-mismatch table.
+# Evidence for the suite: reference robots on the fixed test seeds, and the dynamics-mismatch table.
 #   bash experiments/reference_policies.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     base = load_base_policy(base_path)
     if base_path.name.startswith("base_provisional"):
         print(f"note: {base_path.name} is the PROVISIONAL base (ORCA demonstrations), not the "
-              "paper's multi-seed QSM base, whose experts are not trained yet (README, issue 5)",
+              "paper's multi-seed QSM base, (README: Base policy)",
               flush=True)
     out = Path(args.out)
     run = out / "run"

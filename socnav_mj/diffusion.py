@@ -5,7 +5,7 @@ cosine schedule) and decoded with K=5 DDIM steps at η=0, so that an action is a
 ``a = DP(s, w)`` of the observation ``s`` and the initial noise ``w``. DSRL's noise policy outputs ``w``.
 The same chain with η>0 gives per-step Gaussian log-probabilities, as DPPO needs.
 
-Conventions (see /work/shared/reference/baselines.md §1.2, §1.8, §5 and algorithms.md §1.2):
+Conventions (those of HuggingFace diffusers' DDPM/DDIM schedulers and of DPPO's DDIM chain):
 
 * Schedule: ``squaredcos_cap_v2`` (Nichol & Dhariwal), β_i = min(1 − ᾱ((i+1)/T)/ᾱ(i/T), 0.999), s=0.008.
   β is computed in float64 and cast to float32, ᾱ is the float32 cumulative product, exactly as in

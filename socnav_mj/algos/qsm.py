@@ -2,8 +2,8 @@
 
 The diffusion actor is an epsilon-network eps_theta(s, a_t, t) that is *not* trained to predict noise:
 it is regressed on -M_q * grad_a Q(s, a) at the noisy replay action, so each reverse DDPM step moves
-the action uphill on Q. Follows the official JAX code (Alescontrela/score_matching_rl, see
-shared/reference/algorithms.md Sec. 2) where it differs from the paper:
+the action uphill on Q. Follows the official JAX code (Alescontrela/score_matching_rl) where it
+differs from the paper:
 - grad_a Q is taken at the *noisy* action a_t (paper's Algorithm 1 says the clean one),
 - it is the *mean* of the two critics' gradients, from the critics after this step's update,
 - the target is -M_q * grad (README omits the minus sign),
@@ -21,14 +21,26 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from socnav_mj.algos.hparams import load_hparams
+from socnav_mj.algos.hparams import (
+    COUNT,
+    DISCOUNT,
+    LEARNING_RATE,
+    POLYAK,
+    WIDTHS,
+    Rule,
+    at_least,
+    build_config,
+    one_of,
+    positive,
+    validate_config,
+)
 from socnav_mj.algos.replay import Batch, obs_to_torch
 from socnav_mj.algos.sac_core import polyak_update
 from socnav_mj.nets import GraphEncoder, Obs, TwinQ, frozen, mlp
@@ -71,9 +83,27 @@ class QSMConfig:
     separate_critic_encoders: bool
     penultimate_norm: bool
 
+    #: allowed values, checked when a config is built (hparams.validate_config); every other field is
+    #: only type-checked (warmup_policy is checked by the loop)
+    RULES: ClassVar[dict[str, Rule]] = {
+        "gamma": DISCOUNT, "tau": POLYAK, "batch_size": COUNT, "actor_lr": LEARNING_RATE,
+        "critic_lr": LEARNING_RATE, "actor_lr_decay_steps": at_least(0), "m_q": positive(),
+        "diffusion_steps": COUNT, "beta_schedule": one_of("cosine", "vp"),
+        "ddpm_temperature": at_least(0), "explore_noise": at_least(0), "buffer_size": COUNT,
+        "learning_starts": at_least(0), "train_freq": COUNT, "gradient_steps": COUNT,
+        "total_episodes": COUNT, "progress_shaping": at_least(0), "embed_dim": COUNT,
+        "gat_heads": COUNT, "gat_layers": COUNT, "actor_hidden": WIDTHS, "critic_hidden": WIDTHS,
+        "time_fourier_dim": at_least(2), "time_hidden": COUNT, "fourier_std": positive(),
+    }  # fmt: skip
+    CROSS_RULES: ClassVar[tuple[tuple[str, str, str], ...]] = (("buffer_size", ">=", "batch_size"),)
+
+    def __post_init__(self) -> None:
+        validate_config(self)
+
     @classmethod
-    def from_toml(cls, name: str = "qsm", **overrides: Any) -> QSMConfig:
-        return dataclasses.replace(cls(**load_hparams(name)), **overrides)
+    def from_toml(cls, name: str = "qsm", preset: str | None = None, **overrides: Any) -> QSMConfig:
+        """baselines/<name>.toml, then its `[presets.<preset>]`, then `overrides`, all checked."""
+        return build_config(cls, name, overrides, preset)
 
 
 def beta_schedule(name: str, steps: int) -> Tensor:

@@ -41,8 +41,8 @@ METRICS: dict[str, dict[str, Any]] = {
     "collision_rate": {"label": "collision rate", "better": -1},
 }
 PAPER_METRICS = ("success_rate", "nav_time", "return")
-MAX_SUCCESS_DROP = 0.05  # issue 6: success never more than 5 points below the base in any window
-VIOLATION_RATIO = 0.5  # issue 6: convention violations cut by half or more
+MAX_SUCCESS_DROP = 0.05  # preservation: success never more than 5 points below the base in any window
+VIOLATION_RATIO = 0.5  # adaptation: convention violations cut by half or more
 
 Log = Mapping[str, np.ndarray]
 
@@ -155,9 +155,9 @@ def analyse_run(run_dir: str | Path, window: int = 100, task: str | None = None,
             dirs.remove(d)
             continue
         ad_w.append(a)
-        base_path = d / "base_episodes.csv"
-        if base_path.is_file():
-            b = window_metrics(read_log(base_path), window)
+        base_log = read_log(d / "base_episodes.csv") if (d / "base_episodes.csv").is_file() else {}
+        if base_log:  # a run without base reference (`--no-base-reference`) has only the header
+            b = window_metrics(base_log, window)
             n = min(len(a["return"]), len(b["return"]))
             base_w.append({k: v[:n] for k, v in b.items()})
             diff_w.append(differences({k: v[:n] for k, v in a.items()}, base_w[-1]))
@@ -253,6 +253,9 @@ def format_final(result: Mapping[str, Any]) -> str:
     for k in ("success_rate", "nav_time", "return", "discounted_return", "violation_rate", "collision_rate"):
         e = final[k]
         a = "-" if e["adapted"] is None else f"{e['adapted']:.3f}"
+        if "diff" not in e:  # no base reference: the adapted run alone
+            lines.append(f"  {k:<16} adapted {a:>8}")
+            continue
         b = "-" if e.get("base") is None else f"{e['base']:.3f}"
         lines.append(f"  {k:<16} adapted {a:>8}  base {b:>8}  diff {_fmt(e.get('diff'))} "
                      f"+- {_fmt(e.get('diff_std')).lstrip('+')}")

@@ -22,7 +22,7 @@ from typing import Any
 
 import torch
 
-from socnav_mj._paths import ASSETS_DIR
+from socnav_mj._paths import ASSETS_DIR, from_portable, portable_path
 from socnav_mj.pipeline.collect import CollectSpec, collect, resolve_expert, sha256_file
 from socnav_mj.pipeline.common import PipelineError, atomic_write_json, package_versions
 from socnav_mj.pipeline.distill import add_spec_args, distill, spec_flags, spec_from_args
@@ -32,23 +32,6 @@ EXPERTS_DIR = ASSETS_DIR / "policies" / "experts"
 
 def expert_name(algo: str, seed: int) -> str:
     return f"{algo}_s{seed}"
-
-
-DATA_ROOT = ASSETS_DIR.parent.resolve()  # the checkout (or installed package) that holds assets/
-
-
-def portable_path(path: Path) -> str:
-    """`path` relative to DATA_ROOT when it lies inside it: a shipped sidecar must name its experts in a
-    way that still resolves on another machine's clone (an absolute /home/... path would not)."""
-    try:
-        return str(Path(path).resolve().relative_to(DATA_ROOT))
-    except ValueError:
-        return str(path)
-
-
-def from_portable(path: str) -> Path:
-    """The file a `portable_path()` string names (an absolute one is returned as it is)."""
-    return DATA_ROOT / path
 
 
 def ensure_expert(algo: str, seed: int, *, experts_dir: Path, out: Path, task: str, robot: str,

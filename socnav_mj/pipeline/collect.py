@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from socnav_mj._paths import portable_path
 from socnav_mj.eval import TEST_SEEDS, VAL_SEEDS
 from socnav_mj.pipeline.common import (
     PipelineError,
@@ -179,7 +180,8 @@ def resolve_expert(spec: str, env: Any = None) -> Expert:
             f"({exc}); use `ref:orca` as a stand-in for smoke tests"
         ) from exc
     policy = load_expert(path)
-    return Expert(policy, str(path), sha256_file(path), "expert", algo=getattr(policy, "algo", None))
+    return Expert(policy, portable_path(path), sha256_file(path), "expert",
+                  algo=getattr(policy, "algo", None))
 
 
 # ---------------------------------------------------------------------------------- rollouts

@@ -21,7 +21,7 @@ from socnav_mj.algos.replay import obs_to_torch
 from socnav_mj.diffusion import DiffusionPolicy
 from socnav_mj.nets import GraphEncoder
 
-#: the paper's base: multi-seed QSM experts -> success-only data -> DDPM (issue 5)
+#: the paper's base: multi-seed QSM experts -> success-only data -> DDPM (paper Sec. IV-B)
 DEFAULT_BASE = ASSETS_DIR / "policies" / "base_qsm_multiseed.pt"
 #: shipped until QSM experts that succeed in Square30 exist: the same DDPM pipeline on the
 #: successful episodes of CrowdNav's imitation-learning demonstrator (ORCA, 0.15 m safety space)

@@ -51,8 +51,10 @@ def params(module: torch.nn.Module) -> torch.Tensor:
 
 def test_config_matches_toml_and_validates() -> None:
     cfg = DSRLConfig.from_toml()
-    assert cfg.noise_bound == 3.0 and cfg.penultimate_norm and cfg.update_order == "algorithm1"
-    assert cfg.target_entropy == 0.0 and cfg.init_log_std == pytest.approx(-np.log(3.0), abs=1e-4)
+    assert cfg.noise_bound == 1.0 and cfg.penultimate_norm and cfg.update_order == "algorithm1"
+    assert cfg.target_entropy == 0.0 and cfg.init_log_std == 0.0  # "auto" = -log(noise_bound)
+    paper = DSRLConfig.from_toml(preset="paper_box")
+    assert paper.noise_bound == 3.0 and paper.init_log_std == pytest.approx(-np.log(3.0), abs=1e-4)
     with pytest.raises(ValueError, match="update_order"):
         DSRLConfig.from_toml(update_order="whatever")
     with pytest.raises(ValueError, match="unknown keys"):

@@ -3,7 +3,7 @@
 The base diffusion policy pi_dp(s, w) (DDIM-5, eta = 0, so a deterministic function of the noise w) is
 frozen. Three things are learnt (paper Sec. IV-A/C):
 - the noise actor pi^w(w|s): GATv2 encoder -> MLP -> penultimate norm -> tanh-Gaussian scaled to
-  w in [-b, b]^2, b = 3;
+  w in [-b, b]^2 (b = 3 in the paper; baselines/dsrl.toml defaults to the official code's 1);
 - the action critics Q^A_{1,2}(s, a): TD on the *executed* actions a = pi_dp(s, w) stored in the
   replay buffer, target y = r + gamma (1 - d) [min_i Qbar^A_i(s', a') - alpha log pi^w(w'|s')] with
   w' ~ pi^w(s') and a' = pi_dp(s', w');
@@ -72,15 +72,29 @@ Adam uses the fused CPU kernel.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from socnav_mj.algos.hparams import load_hparams
+from socnav_mj.algos.hparams import (
+    COUNT,
+    DISCOUNT,
+    LEARNING_RATE,
+    POLYAK,
+    WIDTHS,
+    Rule,
+    at_least,
+    build_config,
+    interval,
+    one_of,
+    positive,
+    validate_config,
+)
 from socnav_mj.algos.replay import Batch, obs_to_torch
 from socnav_mj.algos.sac_core import SACCore, polyak_update
 from socnav_mj.diffusion import DiffusionPolicy
@@ -133,27 +147,41 @@ class DSRLConfig:
     log_std_max: float
     init_log_std: float | None  # bias of the actor's log-std head at initialisation (None: default init)
 
+    #: allowed values, checked when a config is built (hparams.validate_config); every other field is
+    #: only type-checked (max_grad_norm <= 0 disables clipping)
+    RULES: ClassVar[dict[str, Rule]] = {
+        "gamma": DISCOUNT, "tau": POLYAK, "batch_size": COUNT, "actor_lr": LEARNING_RATE,
+        "critic_lr": LEARNING_RATE, "noise_critic_lr": LEARNING_RATE, "alpha_lr": LEARNING_RATE,
+        "init_alpha": positive(), "target_entropy": one_of("auto"), "noise_bound": positive(),
+        "distill_steps": at_least(0), "distill_actor_fraction": interval(0.0, 1.0),
+        "update_order": one_of("algorithm1", "sac_core"), "actor_delay": COUNT,
+        "actor_starts": at_least(0), "buffer_size": COUNT, "learning_starts": at_least(0),
+        "utd": positive(), "update_schedule": one_of("step", "episode"), "total_episodes": COUNT,
+        "embed_dim": COUNT, "gat_heads": COUNT, "gat_layers": COUNT, "hidden": WIDTHS,
+    }  # fmt: skip
+    CROSS_RULES: ClassVar[tuple[tuple[str, str, str], ...]] = (
+        ("buffer_size", ">=", "batch_size"), ("log_std_max", ">", "log_std_min"))
+    #: `init_log_std = "auto"` follows the noise box (baselines/dsrl.toml says why)
+    AUTO: ClassVar[dict[str, Any]] = {"init_log_std": lambda cfg: auto_init_log_std(cfg.noise_bound)}
+
     def __post_init__(self) -> None:
-        if self.update_order not in ("algorithm1", "sac_core"):
-            raise ValueError(f"update_order must be 'algorithm1' or 'sac_core', got {self.update_order!r}")
-        if self.update_schedule not in ("step", "episode"):
-            raise ValueError(f"update_schedule must be 'step' or 'episode', got {self.update_schedule!r}")
-        if self.noise_bound <= 0 or self.distill_steps < 0 or self.utd < 0:
-            raise ValueError("need noise_bound > 0, distill_steps >= 0 and utd >= 0")
-        if not isinstance(self.actor_starts, int) or self.actor_starts < 0:
-            raise ValueError(f"actor_starts must be an integer >= 0, got {self.actor_starts!r}")
-        if not isinstance(self.actor_delay, int) or self.actor_delay < 1:
-            raise ValueError(f"actor_delay must be an integer >= 1, got {self.actor_delay!r}")
+        validate_config(self)
         if (self.actor_delay > 1 or self.actor_starts > 0) and self.update_order == "sac_core":
             raise ValueError("actor_delay > 1 and actor_starts > 0 need update_order = 'algorithm1' "
                              "(SACCore.update steps the actor on every call)")
-        if not 0.0 <= self.distill_actor_fraction <= 1.0:
-            raise ValueError(f"distill_actor_fraction must be in [0, 1], got {self.distill_actor_fraction!r}")
 
     @classmethod
-    def from_toml(cls, name: str = "dsrl", **overrides: Any) -> DSRLConfig:
-        keys = {f.name for f in dataclasses.fields(cls)}
-        return dataclasses.replace(cls(**load_hparams(name, allowed=keys)), **overrides)
+    def from_toml(cls, name: str = "dsrl", preset: str | None = None, **overrides: Any) -> DSRLConfig:
+        """baselines/<name>.toml, then its `[presets.<preset>]`, then `overrides`, all checked; an
+        "auto" init_log_std is derived from the resulting noise_bound."""
+        return build_config(cls, name, overrides, preset)
+
+
+def auto_init_log_std(noise_bound: float) -> float:
+    """-log(b), rounded to 4 decimals: w = b tanh(u) with u ~ N(~0, 1/b^2) starts ~N(0, I), i.e. at the
+    base. The rounding keeps the literal -1.0986 (b = 3) that runs recorded before "auto" existed, so
+    they resolve to the same config; +0.0 turns -0.0 (b = 1) into 0.0."""
+    return round(-math.log(noise_bound), 4) + 0.0
 
 
 def _adam(params: Any, lr: float) -> torch.optim.Optimizer:

@@ -12,12 +12,24 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
 
-from socnav_mj.algos.hparams import load_hparams
+from socnav_mj.algos.hparams import (
+    COUNT,
+    DISCOUNT,
+    LEARNING_RATE,
+    POLYAK,
+    WIDTHS,
+    Rule,
+    at_least,
+    build_config,
+    one_of,
+    positive,
+    validate_config,
+)
 from socnav_mj.algos.replay import Batch, obs_to_torch
 from socnav_mj.algos.sac_core import SACCore
 from socnav_mj.nets import GaussianActor, GraphEncoder, TwinQ
@@ -57,9 +69,26 @@ class SACConfig:
     log_std_max: float
     action_scale: float
 
+    #: allowed values, checked when a config is built (hparams.validate_config); every other field is
+    #: only type-checked (max_grad_norm <= 0 disables clipping; warmup_policy is checked by the loop)
+    RULES: ClassVar[dict[str, Rule]] = {
+        "gamma": DISCOUNT, "tau": POLYAK, "batch_size": COUNT, "actor_lr": LEARNING_RATE,
+        "critic_lr": LEARNING_RATE, "alpha_lr": LEARNING_RATE, "init_alpha": positive(),
+        "target_entropy": one_of("auto"), "buffer_size": COUNT, "learning_starts": at_least(0),
+        "train_freq": COUNT, "gradient_steps": COUNT, "total_episodes": COUNT,
+        "progress_shaping": at_least(0), "embed_dim": COUNT, "gat_heads": COUNT, "gat_layers": COUNT,
+        "hidden": WIDTHS, "action_scale": positive(),
+    }  # fmt: skip
+    CROSS_RULES: ClassVar[tuple[tuple[str, str, str], ...]] = (
+        ("buffer_size", ">=", "batch_size"), ("log_std_max", ">", "log_std_min"))
+
+    def __post_init__(self) -> None:
+        validate_config(self)
+
     @classmethod
-    def from_toml(cls, name: str = "sac", **overrides: Any) -> SACConfig:
-        return dataclasses.replace(cls(**load_hparams(name)), **overrides)
+    def from_toml(cls, name: str = "sac", preset: str | None = None, **overrides: Any) -> SACConfig:
+        """baselines/<name>.toml, then its `[presets.<preset>]`, then `overrides`, all checked."""
+        return build_config(cls, name, overrides, preset)
 
 
 def make_encoder(cfg: SACConfig | Any, robot_dim: int = 5, ped_dim: int = 4) -> GraphEncoder:

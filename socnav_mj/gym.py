@@ -2,12 +2,17 @@
 
 The env drives the same `SocialNavigation` task and `Physics` as `socnav_mj.suite.load`, but
 calls the task hooks directly instead of going through dm_control's `control.Environment`, which
-keeps the per-step overhead small. Termination is collision or success; truncation is the 30 s
-time limit (handled here, so the last step's `info["timeout"]` is set).
+keeps the per-step overhead small. Termination is collision or success; truncation is the
+task's time limit (handled here, so the last step's `info["timeout"]` is set).
+
+Every task TOML has the id `socnav_mj/<name>-v<version>` (`version` in the TOML, default 0).
+`import socnav_mj` registers the built-in tasks and those in the `SOCNAV_MJ_TASKS` folders;
+`register_tasks(folder)` registers a folder of one's own.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import gymnasium
@@ -15,20 +20,15 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from socnav_mj.suite.config import load_config
+from socnav_mj._paths import TASKS_DIR
+from socnav_mj.suite.config import add_task_folder, load_config, task_entries, task_folders
+from socnav_mj.suite.config import env_id as task_env_id
 from socnav_mj.suite.socnav import make_task, n_substeps
 
 _BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
 
-#: gymnasium id -> task name (DESIGN.md contracts)
-TASK_IDS = {
-    "socnav_mj/Circle15-v0": "Circle15",
-    "socnav_mj/Square30-v0": "Square30",
-    "socnav_mj/Corridor5-v0": "Corridor5",
-    "socnav_mj/Corridor5Area-v0": "Corridor5Area",
-    "socnav_mj/Corridor5KeepLeft-v0": "Corridor5KeepLeft",
-    "socnav_mj/Corridor5KeepRight-v0": "Corridor5KeepRight",
-}
+#: gymnasium id -> task name, for every registered task (filled by `register_tasks`)
+TASK_IDS: dict[str, str] = {}
 
 
 class SocNavEnv(gymnasium.Env):
@@ -124,15 +124,41 @@ def make_env(task: str = "Circle15", **kwargs: Any) -> SocNavEnv:
     return SocNavEnv(task=task, **kwargs)
 
 
-def register_all() -> None:
-    """Register every task id with gymnasium (idempotent)."""
-    for env_id, task_name in TASK_IDS.items():
+def register_tasks(folder: str | Path | None = None) -> list[str]:
+    """Register a gymnasium id for every task TOML (idempotent); return the ids registered.
+
+    Without `folder`: the built-in tasks and the `SOCNAV_MJ_TASKS` folders. With one: that
+    folder joins the task registry first, so its tasks also load by name through
+    `socnav_mj.suite.load` and `load_config`.
+    """
+    if folder is not None:
+        add_task_folder(folder)
+        wanted = {Path(folder).expanduser().resolve()}
+    else:
+        wanted = set(task_folders())
+    builtin = TASKS_DIR.resolve()
+    ids = []
+    for name, (path, version) in task_entries().items():
+        if path.resolve().parent not in wanted:
+            continue
+        env_id = task_env_id(name, version)
+        ids.append(env_id)
+        TASK_IDS[env_id] = name
         if env_id in gymnasium.registry:
             continue
-        config = load_config(task_name, robot="holonomic")
+        config = load_config(path, robot="holonomic")
+        # Built-in tasks are made by name; a user's by path, so the id also works in a process
+        # that has not added the folder (a spawned vector-env worker).
+        task = name if path.resolve().parent == builtin else str(path.resolve())
         gymnasium.register(
             id=env_id,
             entry_point="socnav_mj.gym:SocNavEnv",
-            kwargs={"task": task_name},
+            kwargs={"task": task},
             max_episode_steps=config.max_steps,
         )
+    return ids
+
+
+def register_all() -> None:
+    """Register the built-in tasks and the `SOCNAV_MJ_TASKS` folders (idempotent)."""
+    register_tasks()

@@ -13,6 +13,9 @@ The robot always starts at (0, -4) and goes to (0, +4) (8 m, as in CrowdNav and 
   y in [-7, 7]. When one reaches its end it re-enters at its start end (see `CorridorFlow`), so
   the two-way flow lasts the whole episode and the robot can pass on either side.
 
+The spacing rules use the task's robot and pedestrian radii and its discomfort distance
+(`min_spacing`; the 0.8 m above is CrowdNav's 0.3 + 0.3 + 0.2).
+
 Unlike CrowdNav, whose generator loops forever on an infeasible request (30 humans on a 4 m
 circle), every rejection loop is bounded and raises `InfeasibleScenarioError`.
 """
@@ -53,6 +56,12 @@ class Scenario:
     @property
     def num_pedestrians(self) -> int:
         return len(self.ped_starts)
+
+
+def min_spacing(ped_radius: float, robot_radius: float, discomfort_dist: float) -> float:
+    """CrowdNav's rejection distance: a pedestrian's radius, the larger radius of the other agent
+    (the robot's for the robot) and the discomfort distance (0.8 m at the default radii)."""
+    return ped_radius + max(ped_radius, robot_radius) + discomfort_dist
 
 
 def _infeasible(kind: str, n: int, i: int, detail: str) -> InfeasibleScenarioError:
@@ -106,8 +115,7 @@ def circle_crossing(
     Candidates are drawn in batches (angle, then x and y noise per candidate) and the first that
     fits is kept, which is CrowdNav's rejection rule with fewer Python iterations.
     """
-    # CrowdNav uses the other agent's radius, which is the robot's for the robot.
-    min_dist = ped_radius + max(ped_radius, robot_radius) + discomfort_dist
+    min_dist = min_spacing(ped_radius, robot_radius, discomfort_dist)
     taken = np.empty((2 * num_pedestrians + 2, 2))  # positions and goals of placed agents
     taken[0], taken[1] = ROBOT_START, ROBOT_GOAL
     m = 2
@@ -139,7 +147,7 @@ def square_crossing(
     discomfort_dist: float = 0.2,
 ) -> Scenario:
     """CrowdNav's square crossing (`generate_square_crossing_human`), with bounded loops."""
-    min_dist = ped_radius + max(ped_radius, robot_radius) + discomfort_dist
+    min_dist = min_spacing(ped_radius, robot_radius, discomfort_dist)
     positions = np.empty((num_pedestrians + 1, 2))
     goals = np.empty((num_pedestrians + 1, 2))
     positions[0], goals[0] = ROBOT_START, ROBOT_GOAL
@@ -202,7 +210,7 @@ def corridor(
     uniform draw lets them bunch up and leaves the robot's zone empty for seconds at a time.
     """
     flow = flow or CorridorFlow()
-    min_dist = ped_radius + max(ped_radius, robot_radius) + discomfort_dist
+    min_dist = min_spacing(ped_radius, robot_radius, discomfort_dist)
     length = 2.0 * flow.half_length
     directions = np.where(np.arange(num_pedestrians) % 2 == 0, -1.0, 1.0)
     phase0 = {d: rng.uniform(0.0, 1.0) for d in (-1.0, 1.0)}
@@ -241,7 +249,8 @@ def generate(kind: str, rng: np.random.RandomState, num_pedestrians: int, **para
     if kind not in GENERATORS:
         raise ValueError(f"unknown scenario {kind!r}; choose one of {sorted(GENERATORS)}")
     if kind == "corridor":
-        params["flow"] = CorridorFlow(**params.pop("flow", {}))
+        flow = params.pop("flow", None) or {}
+        params["flow"] = flow if isinstance(flow, CorridorFlow) else CorridorFlow(**flow)
     for restart in range(MAX_RESTARTS):
         try:
             return GENERATORS[kind](rng, num_pedestrians, **params)

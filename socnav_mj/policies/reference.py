@@ -4,7 +4,8 @@ Both act from the gymnasium observation alone (robot frame), like a learned poli
 they run unchanged on every robot and task.
 
 `ORCAPolicy` follows CrowdNav's ORCA robot (crowd_sim/envs/policy/orca.py with test.py's
-settings): radius 0.3 + 0.01 m, safety space 0, neighbour distance 10 m, at most 10 neighbours,
+settings): radius 0.3 + 0.01 m (the task's robot and pedestrian radii when built by
+`make_policy(name, env)`), safety space 0, neighbour distance 10 m, at most 10 neighbours,
 time horizon 5 s, preferred velocity towards the goal with magnitude min(1, distance) x v_pref.
 It treats pedestrians as reciprocal ORCA agents, although with the robot invisible they do not
 react to it; that mismatch is why CrowdNav's ORCA baseline collides.
@@ -52,6 +53,7 @@ class ORCAPolicy:
     ) -> None:
         self.max_speed = max_speed
         self.dt = dt
+        self.radius = radius
         self.ped_radius = ped_radius + 0.01  # CrowdNav inflates every rvo2 radius by 0.01
         behavior = core.behaviors.ORCABehavior()
         behavior.kinematics = core.kinematics.OmnidirectionalKinematics(max_speed, 10.0)

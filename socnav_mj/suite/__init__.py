@@ -3,14 +3,25 @@
     env = socnav_mj.suite.load("Circle15", robot="holonomic")
     timestep = env.reset()
 
-`ALL_TASKS` lists the task names found in `tasks/*.toml`.
+`ALL_TASKS` lists the task names found at import in `tasks/*.toml` and the `SOCNAV_MJ_TASKS`
+folders; `add_task_folder` (or `socnav_mj.register_tasks`, which also registers gymnasium ids)
+adds a folder of one's own later. Names are matched case-insensitively, dm_control style
+(`load("circle15")`), and gymnasium ids are accepted too (`load("Circle15-v0")`).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from socnav_mj.suite.config import OVERRIDES, TaskConfig, TaskConfigError, load_config, task_files
+from socnav_mj.suite.config import (
+    OVERRIDES,
+    TaskConfig,
+    TaskConfigError,
+    add_task_folder,
+    load_config,
+    resolve_task,
+    task_files,
+)
 from socnav_mj.suite.socnav import (
     Physics,
     SocialNavigation,
@@ -28,7 +39,8 @@ def load(name: str, random=None, environment_kwargs: dict | None = None, **overr
     """Load a task as a dm_control `control.Environment`.
 
     Args:
-        name: a task name from `ALL_TASKS` (e.g. "Circle15") or a path to a task TOML.
+        name: a task name from `ALL_TASKS` in any case ("Circle15", "circle15"), its gymnasium
+            id ("Circle15-v0", "socnav_mj/Circle15-v0") or a path to a task TOML.
         random: seed or `np.random.RandomState` for the task (dm_control convention).
         environment_kwargs: extra `control.Environment` arguments.
         **overrides: robot, dynamics, crowd, num_pedestrians, robot_visible, max_speed.
@@ -44,6 +56,7 @@ __all__ = [
     "SocialNavigation",
     "TaskConfig",
     "TaskConfigError",
+    "add_task_folder",
     "build_physics",
     "load",
     "load_config",
@@ -51,4 +64,5 @@ __all__ = [
     "make_task",
     "mirror_action",
     "mirror_observation",
+    "resolve_task",
 ]

@@ -30,7 +30,7 @@ from dm_control.suite import base
 from dm_env import specs
 
 from socnav_mj.crowd.pedestrians import Crowd
-from socnav_mj.crowd.scenarios import CorridorFlow, Scenario, generate
+from socnav_mj.crowd.scenarios import CorridorFlow, Scenario, generate, min_spacing
 from socnav_mj.rewards import convention_violated, navigation_reward, swept_clearance
 from socnav_mj.robots import Robot, make_robot
 from socnav_mj.suite.config import TaskConfig
@@ -92,15 +92,21 @@ class Physics(dm_mujoco.Physics):
         return self.named.data.mocap_pos["goal"][:2].copy()
 
 
-def build_physics(robot: Robot, num_pedestrians: int) -> Physics:
-    """Compile the robot's scene with `num_pedestrians` named mocap pedestrians."""
+def build_physics(robot: Robot, num_pedestrians: int, pedestrian_radius: float | None = None) -> Physics:
+    """Compile the robot's scene with `num_pedestrians` named mocap pedestrians.
+
+    The cylinders are drawn at `pedestrian_radius` (default: the asset's 0.3 m), so a video shows
+    the radius the collision check uses.
+    """
     spec = mujoco.MjSpec.from_file(str(robot.scene_path))
     robot.configure_spec(spec)
     default = spec.find_default("pedestrian")
     for i in range(num_pedestrians):
         body = spec.worldbody.add_body(name=f"pedestrian_{i}", mocap=True)
         rgba = [*PEDESTRIAN_COLORS[i % len(PEDESTRIAN_COLORS)], 1.0]
-        body.add_geom(default, name=f"pedestrian_{i}", rgba=rgba)
+        geom = body.add_geom(default, name=f"pedestrian_{i}", rgba=rgba)
+        if pedestrian_radius is not None:
+            geom.size[0] = pedestrian_radius
     model = spec.compile()
     physics = Physics.from_model(dm_wrapper.MjModel(model))
     robot.bind(physics)
@@ -136,17 +142,29 @@ class SocialNavigation(base.Task):
         crowd = config.crowd
         self.crowd = Crowd(
             model=crowd.get("model", "orca"),
+            ped_radius=config.pedestrian_radius,
             robot_visible=bool(crowd.get("robot_visible", False)),
             robot_radius=config.radius,
         )
-        self._scenario_params = {
-            k: v for k, v in config.scenario.items() if k not in ("kind", "num_pedestrians")
+        # The task's radii and discomfort distance set every spacing rule: the generators'
+        # rejection distance and the corridor re-entry gap (unless the task gives its own).
+        radii = {
+            "ped_radius": config.pedestrian_radius,
+            "robot_radius": config.radius,
+            "discomfort_dist": config.reward.discomfort_distance,
         }
+        self.spacing = min_spacing(**radii)
         self.flow = (
-            CorridorFlow(**config.scenario.get("flow", {}))
+            CorridorFlow(**{"min_gap": self.spacing, **config.scenario.get("flow", {})})
             if config.scenario["kind"] == "corridor"
             else None
         )
+        self._scenario_params = {
+            k: v for k, v in config.scenario.items() if k not in ("kind", "num_pedestrians", "flow")
+        }
+        self._scenario_params.update(radii)
+        if self.flow is not None:
+            self._scenario_params["flow"] = self.flow
         self.scenario: Scenario | None = None
         self._ped_ids: np.ndarray | None = None
         self._rotation = np.zeros((4, 4))
@@ -171,7 +189,7 @@ class SocialNavigation(base.Task):
             cfg.scenario["kind"],
             self.random,
             self.num_pedestrians,
-            **{k: (dict(v) if isinstance(v, dict) else v) for k, v in self._scenario_params.items()},
+            **self._scenario_params,
         )
         sc = self.scenario
         self.robot.reset(physics, sc.robot_start, sc.robot_yaw)
@@ -198,7 +216,7 @@ class SocialNavigation(base.Task):
         self.violation = False
         self.min_clearance = float(
             np.min(np.linalg.norm(sc.ped_starts - sc.robot_start, axis=1), initial=np.inf)
-            - 2 * max(cfg.radius, self.crowd.ped_radius)
+            - (cfg.radius + self.crowd.ped_radius)
         )
         self.reward = 0.0
 
@@ -323,7 +341,7 @@ def make_task(config: TaskConfig, random=None) -> tuple[Physics, SocialNavigatio
     """Build the robot, the physics and the task for a config."""
     robot = make_robot(config.robot, config.dynamics)
     robot.radius = config.radius
-    physics = build_physics(robot, config.num_pedestrians)
+    physics = build_physics(robot, config.num_pedestrians, config.pedestrian_radius)
     # Pedestrian mocap poses are written between steps; with dm_control's legacy stepping they
     # would reach MuJoCo one substep late (and it costs an extra mj_step1/mj_step2 split).
     physics.legacy_step = False

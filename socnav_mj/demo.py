@@ -1,16 +1,20 @@
 """The main job (`make demo`): DSRL adapts the shipped base policy to Corridor5KeepRight on the mecanum rover.
 
-    python -m socnav_mj.demo [--episodes 80] [--window 20] [--out runs/demo] [--base PATH]
+    python -m socnav_mj.demo [--episodes 80] [--window 20] [--out runs/demo] [--base PATH] [--no-video]
 
-A short budget (a few minutes on 2 cores, start-up included): one seed, `--episodes` training episodes
-with the paired base reference (socnav_mj.pipeline.adapt), then in `--out`:
+A short budget (under 5 minutes on 2 cores, start-up included): one seed, `--episodes` training
+episodes with the paired base reference (socnav_mj.pipeline.adapt), DSRL with the project's default
+hyperparameters (`baselines/dsrl.toml`: the +-1 noise box), then in `--out`:
   curves.png           differences from the base per window (success, nav time, return, violations)
   trajectories.png     3 final-window episodes, base vs DSRL (robot black, pedestrians coloured)
   base_vs_dsrl.mp4     one final-window episode seed, base (left) and the final DSRL policy (right)
   metrics.json / .md   the protocol's analysis and a table
-and prints a summary. The paper runs 5,000 episodes x 5 seeds; this demo shows the pipeline and the
-first trend, not converged numbers (see results/dsrl/ for the longer runs).
-Why these defaults: 80 mecanum episodes x ~40 steps at ~25 DSRL updates/s (UTD 1) is ~2-3 min on this
+  summary.txt          the one-screen summary the demo prints at the end
+Offscreen rendering is checked before training, so a machine that cannot write the video fails in
+a second with what to install, not after the run (`--no-video` skips the video and the check).
+The paper runs 5,000 episodes x 5 seeds; this demo shows the pipeline and the first trend, not
+converged numbers (docs/results.md has the longer runs).
+Why these defaults: 80 mecanum episodes x ~40 steps at ~25 DSRL updates/s (UTD 1) is ~3 min on this
 CPU; the warm-up is cut to 300 steps (~8 episodes) and the window to 20 so that 4 points appear.
 """
 
@@ -86,6 +90,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-video", action="store_true")
     args = p.parse_args(argv)
     t0 = time.perf_counter()
+    if not args.no_video:
+        from socnav_mj.rendering import RenderingUnavailableError, check_rendering
+
+        try:
+            backend = check_rendering()
+        except RenderingUnavailableError as exc:
+            print(f"socnav-mj demo: error: {exc} (or run with --no-video)", file=sys.stderr)
+            return 2
+        print(f"offscreen rendering: MUJOCO_GL={backend.name}", flush=True)
 
     import torch
 
@@ -143,11 +156,43 @@ def main(argv: list[str] | None = None) -> int:
         agent = load_agent(seed_dir, base)
         video = render_side_by_side(seed_dir, agent, train_seed(args.seed, episodes[0]), out / "base_vs_dsrl.mp4")
     wall = time.perf_counter() - t0
+    unchanged = result["runs"][0]["base_checksum"] == base.checksum()
+    text = summary_screen(analysis, args, t_train, wall, unchanged)
+    (out / "summary.txt").write_text(text + "\n")
     print(format_final(result))
-    print(f"wrote {curves}, {traj}, {js}, {md}" + (f", {video}" if video else ""))
-    print(f"training {t_train:.0f} s, total {wall:.0f} s; base checksum unchanged: "
-          f"{result['runs'][0]['base_checksum'] == base.checksum()}")
+    print(f"wrote {curves}, {traj}, {js}, {md}, {out / 'summary.txt'}" + (f", {video}" if video else ""))
+    print()
+    print(text)
     return 0
+
+
+def summary_screen(analysis: dict, args: argparse.Namespace, t_train: float, wall: float,
+                   base_unchanged: bool) -> str:
+    """Base vs adapted in the final window, and the worst window, as a person reads it."""
+    final = analysis["final"]
+    diff = analysis["diff"]["success_rate"]["mean"]
+    ends = analysis["episodes"]
+    worst = int(np.argmin(diff))
+    w = args.window
+    rows = [("success rate", "success_rate", "{:.2f}", "{:+.2f}"),
+            ("navigation time [s]", "nav_time", "{:.1f}", "{:+.1f}"),
+            ("violations per step", "violation_rate", "{:.3f}", "{:+.3f}"),
+            ("collision rate", "collision_rate", "{:.2f}", "{:+.2f}"),
+            ("return", "return", "{:.2f}", "{:+.2f}")]  # fmt: skip
+    lines = [f"DSRL on {TASK}, mecanum rover, seed {args.seed}: {args.episodes} training episodes, "
+             f"each paired with the unsteered base on the same scenario",
+             f"final window (episodes {final['episodes'] - w + 1}..{final['episodes']}):",
+             f"  {'':<21}{'base':>8}{'DSRL':>8}{'change':>9}"]  # fmt: skip
+    for label, key, fmt, dfmt in rows:
+        e = final[key]
+        lines.append(f"  {label:<21}{fmt.format(e['base']):>8}{fmt.format(e['adapted']):>8}"
+                     f"{dfmt.format(e['diff']):>9}")  # fmt: skip
+    lines.append(f"worst {w}-episode window: success {diff[worst]:+.2f} against the base "
+                 f"(episodes {ends[worst] - w + 1}..{ends[worst]}); every window: "
+                 + " ".join(f"{d:+.2f}" for d in diff))  # fmt: skip
+    lines.append(f"frozen base unchanged: {'yes' if base_unchanged else 'NO'}; training {t_train:.0f} s, "
+                 f"total {wall:.0f} s")  # fmt: skip
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -110,9 +110,10 @@ def cmd_check_rendering(args) -> int:
 
 
 def cmd_render(args) -> int:
-    from socnav_mj.eval.video import render_episode, write_mp4
+    from socnav_mj.eval.video import check_video_size, render_episode, write_mp4
     from socnav_mj.gym import SocNavEnv
 
+    check_video_size(args.size, args.size)  # before the episode, not in ffmpeg after it
     overrides = {k: v for k, v in dict(robot=args.robot, dynamics=args.dynamics).items() if v}
     env = SocNavEnv(task=args.task, render_mode="rgb_array", render_size=(args.size, args.size),
                     **overrides)

@@ -20,8 +20,8 @@ Conventions (world frame; the robot travels +y, so seen from above left is -x an
   navigates on the right side of the pedestrians") is broken on a step if any pedestrian being
   passed has x_ped >= x_robot, i.e. the robot is not strictly to its right; keep-left is the
   mirror image (x_ped <= x_robot). Oncoming and same-direction pedestrians count alike.
-  (DESIGN.md's sketch wrote the keep-right inequality the other way round, which would reward
-  passing on the left; we follow the paper's words.)
+  (Writing the keep-right inequality the other way round would reward passing on the left; we
+  follow the paper's words.)
 """
 
 from __future__ import annotations

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import gymnasium
 import imageio.v2 as imageio
@@ -84,3 +85,44 @@ def test_no_render_without_render_mode():
 
     with pytest.raises(ValueError, match="render_mode"):
         SocNavEnv("Circle15", robot="holonomic", render_mode="human")
+
+
+@pytest.mark.parametrize("size", [101, 8, 15])
+def test_render_cli_refuses_a_bad_size_before_the_episode(tmp_path, monkeypatch, capsys, size):
+    import socnav_mj.eval.video as video
+    from socnav_mj.cli import main
+
+    def no_episode(*args, **kwargs):
+        raise AssertionError("the episode ran before the size was checked")
+
+    monkeypatch.setattr(video, "render_episode", no_episode)
+    out = tmp_path / "x.mp4"
+    rc = main(["render", "--task", "Corridor5", "--policy", "straight", "--robot", "holonomic",
+               "--size", str(size), "--out", str(out)])
+    assert rc == 2
+    assert f"video width {size} px cannot be encoded: it must be even and >= 16" in capsys.readouterr().err
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_write_mp4_refuses_odd_frames_and_leaves_nothing(tmp_path):
+    frames = [np.zeros((100, 101, 3), dtype=np.uint8)] * 3
+    with pytest.raises(ValueError, match="video width 101 px cannot be encoded"):
+        write_mp4(tmp_path / "odd.mp4", frames, fps=4)
+    assert not list(tmp_path.iterdir())
+
+
+def test_failed_encode_leaves_no_partial_file_and_keeps_the_old_video(tmp_path, monkeypatch):
+    frames = [np.full((32, 32, 3), 80, dtype=np.uint8)] * 4
+    path = write_mp4(tmp_path / "episode.mp4", frames, fps=4)
+    before = path.read_bytes()
+    assert len(before) > 0
+
+    def broken_encoder(uri, *args, **kwargs):
+        Path(uri).write_bytes(b"\x00" * 10)  # what a crashed ffmpeg leaves behind
+        raise OSError("ffmpeg died")
+
+    monkeypatch.setattr(imageio, "mimwrite", broken_encoder)
+    with pytest.raises(OSError, match="ffmpeg died"):
+        write_mp4(path, [np.zeros((32, 32, 3), dtype=np.uint8)] * 4, fps=4)
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["episode.mp4"]

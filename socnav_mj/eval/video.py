@@ -8,6 +8,8 @@ down at exit.
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 import mujoco
@@ -94,16 +96,59 @@ class TopDownRenderer:
             self.renderer = None
 
 
+#: smallest frame side written to mp4
+MIN_VIDEO_SIZE = 16
+
+
+def check_video_size(width: int, height: int) -> None:
+    """Refuse a frame size libx264 cannot encode, before an episode is rendered for nothing.
+
+    `write_mp4` keeps sizes as given (imageio's macro_block_size=1: no silent resize), and
+    yuv420p stores colour at half resolution, so both sides must be even; below 16 pixels the
+    encoder's macroblocks do not fit.
+    """
+    for side, value in (("width", width), ("height", height)):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"video {side} must be an integer number of pixels, got {value!r}")
+        if value < MIN_VIDEO_SIZE or value % 2:
+            raise ValueError(
+                f"video {side} {value} px cannot be encoded: it must be even and >= "
+                f"{MIN_VIDEO_SIZE} (libx264 with yuv420p halves the colour planes)"
+            )
+
+
 def write_mp4(path: str | Path, frames: list[np.ndarray], fps: float) -> Path:
-    """Write uint8 frames (H, W, 3) to an mp4 with imageio-ffmpeg (sizes kept as given)."""
+    """Write uint8 frames (H, W, 3) to an mp4 with imageio-ffmpeg (sizes kept as given).
+
+    The video is written under a temporary name in the same folder and renamed into place when
+    complete, so a failed encode never leaves a 0-byte or truncated file at `path` (nor replaces
+    an older video there).
+    """
     import imageio.v2 as imageio
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     if not frames:
         raise ValueError("no frames to write")
-    imageio.mimwrite(path, frames, fps=fps, macro_block_size=1, codec="libx264",
-                     quality=7, pixelformat="yuv420p")
+    shape = np.shape(frames[0])
+    if len(shape) != 3 or shape[2] != 3:
+        raise ValueError(f"frames must be (height, width, 3) arrays, got shape {shape}")
+    check_video_size(int(shape[1]), int(shape[0]))
+    for i, frame in enumerate(frames):
+        if np.shape(frame) != shape:
+            raise ValueError(f"frame {i} has shape {np.shape(frame)}, frame 0 has {shape}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".mp4")
+    os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp_name, 0o666 & ~umask)  # mkstemp's 0600 would outlive the rename
+    try:
+        imageio.mimwrite(tmp_name, frames, fps=fps, macro_block_size=1, codec="libx264",
+                         quality=7, pixelformat="yuv420p")
+        os.replace(tmp_name, path)
+    except BaseException:
+        Path(tmp_name).unlink(missing_ok=True)
+        raise
     return path
 
 

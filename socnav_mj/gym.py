@@ -32,7 +32,98 @@ TASK_IDS: dict[str, str] = {}
 
 
 class SocNavEnv(gymnasium.Env):
-    """One socnav_mj task as a gymnasium env with a Dict observation."""
+    """One socnav_mj task as a gymnasium env with a Dict observation.
+
+    ## Description
+
+    A robot crosses a crowd to a goal 8 m away: it starts at (0, -4) and must reach (0, +4)
+    (world frame, metres) among pedestrians that walk to goals of their own. The scenario
+    (CrowdNav's circle or square crossing, or a two-way corridor), the crowd model (navground's
+    ORCA, social force or HRVO), the robot and the reward's social convention all come from the
+    task's TOML file (`tasks/`). The robot is a MuJoCo model: the ideal holonomic disc
+    ("holonomic", CrowdNav's robot) or a wheel-level mecanum rover ("mecanum") whose motion comes
+    out of wheel-floor contact. Pedestrians are kinematic and never push the robot; collision is
+    geometric, as in CrowdNav. One step is `control_dt` = 0.25 s of simulated time.
+
+    ## Observation space
+
+    A `Dict` of float32 arrays, everything in the robot frame (x along the robot's heading,
+    y to its left; at reset the heading points at the goal, world +y):
+
+    | key           | shape      | content                                                    |
+    |---------------|------------|------------------------------------------------------------|
+    | `robot`       | (5,)       | goal x, goal y [m]; goal bearing atan2(y, x) [rad];        |
+    |               |            | robot velocity x, y [m/s]                                  |
+    | `pedestrians` | (slots, 4) | per pedestrian: position minus the robot's x, y [m];       |
+    |               |            | velocity minus the robot's x, y [m/s]                      |
+    | `mask`        | (slots,)   | 1 for a pedestrian row, 0 for padding                      |
+
+    `slots` is the task's `num_pedestrians` (at least 1: a task without pedestrians has one
+    all-zero row with mask 0). Rows keep their pedestrian for the whole episode.
+
+    ## Action space
+
+    `Box(-1, 1, (2,), float32)`: a velocity command (vx, vy) in the robot frame, as a fraction of
+    the maximum speed (`max_speed`, lowered by a dynamics profile that caps it): each component
+    is clipped to [-1, 1], scaled by the maximum speed and the vector is then shortened to at
+    most that speed. (1, 0) drives straight at the goal at full speed at reset; the heading is
+    held, the robot never turns. The holonomic robot's velocity servos follow the command
+    within the step; the mecanum rover turns it into wheel speeds (inverse kinematics, motor
+    limits), so its achieved velocity lags and slips. A NaN, infinite or wrongly shaped action
+    raises ValueError.
+
+    ## Rewards
+
+    Eq. (1) of the paper, with d_h the minimum robot-pedestrian clearance over the step (swept,
+    CrowdNav's test) and d_g the distance to the goal after the step:
+
+    - collision, d_h < 0: `collision_penalty` (-0.25);
+    - discomfort, d_h < `discomfort_distance` (0.2 m): (d_h - 0.2) x `discomfort_factor` (0.125);
+    - success, d_g <= the robot radius (0.3 m): `success_reward` (+1);
+    - otherwise 0;
+
+    plus `convention_penalty` (-0.25) on every step that breaks the task's convention: leaving
+    the designated area |x| <= 2.5 m ("area"), or passing a pedestrian on the wrong side
+    ("keep_right", "keep_left"; see `socnav_mj.rewards`). The values come from the task's
+    `[reward]` table.
+
+    ## Starting state
+
+    The robot at (0, -4), at rest, facing its goal (0, +4). Pedestrians at rest at the
+    scenario's random starts: on a 4 m circle with antipodal goals (Circle), in a 10 m square
+    crossing to the opposite half (Square), or spread along a 14 m corridor centre line walking
+    both ways and re-entering at their start end (Corridor); starts keep CrowdNav's spacing of
+    the two radii plus the discomfort distance. `reset(seed=s)` reproduces an episode exactly.
+
+    ## Episode end
+
+    - Termination: a collision (d_h < 0) or success (goal reached without a collision).
+    - Truncation: the time limit (`time_limit`, 30 s = 120 steps) without either; the step's
+      `info["timeout"]` is set, and the registered id also carries `max_episode_steps`.
+
+    `info` holds `is_success`, `collision`, `timeout`, `min_clearance` [m],
+    `convention_violation` and `nav_time` [s]. Stepping after the end raises RuntimeError.
+
+    ## Arguments
+
+    `gymnasium.make("socnav_mj/Circle15-v0", **kwargs)` or `SocNavEnv(task, ...)`:
+
+    - `task`: a task name in any case ("Circle15", "circle15"), its gymnasium id or a TOML path.
+    - `render_mode`: None or "rgb_array" (a top-down frame with trails, `TopDownRenderer`).
+    - `render_size`: (width, height) of rendered frames in pixels, default (480, 480).
+    - `robot`: "holonomic" or "mecanum" (default: the task's).
+    - `dynamics`: a dynamics profile, or several joined by "+" ("heavy_payload+low_friction").
+    - `crowd`: the pedestrian model, "orca", "social_force" or "hrvo".
+    - `num_pedestrians`: how many pedestrians (an integer >= 0).
+    - `robot_visible`: whether pedestrians see and avoid the robot (CrowdNav: false).
+    - `max_speed`: the robot's maximum speed [m/s], finite and > 0.
+
+    Every value is checked when the env is made; a bad one raises `TaskConfigError`.
+
+    ## Version history
+
+    - v0: initial version.
+    """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 

@@ -237,3 +237,18 @@ def test_mirrored_command_gives_the_mirrored_motion(robot):
         velocities.append(obs["robot"][3:5].copy())
     assert abs(velocities[0][1]) > 0.2  # it really moves sideways
     np.testing.assert_allclose(velocities[1], suite.mirror_action(velocities[0]), atol=2e-3)
+
+
+def test_env_docstrings_document_every_section_and_override():
+    from socnav_mj.gym import SocNavEnv
+    from socnav_mj.suite.config import OVERRIDES
+
+    doc = SocNavEnv.__doc__
+    for section in ("Description", "Observation space", "Action space", "Rewards",
+                    "Starting state", "Episode end", "Arguments", "Version history"):
+        assert f"## {section}" in doc, section
+    for argument in ("task", "render_mode", "render_size", *OVERRIDES):
+        assert f"- `{argument}`:" in doc, argument
+    for key in ("robot", "pedestrians", "mask"):
+        assert f"`{key}`" in doc and f"`{key}`" in suite.SocialNavigation.__doc__
+    assert "v0: initial" in doc and "v0, initial" in suite.SocialNavigation.__doc__

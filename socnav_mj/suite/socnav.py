@@ -128,7 +128,24 @@ def _check_action(action) -> tuple[float, float]:
 
 
 class SocialNavigation(base.Task):
-    """Reach the goal 8 m away among pedestrians, under the task's social convention."""
+    """Reach the goal 8 m away among pedestrians, under the task's social convention.
+
+    `socnav_mj.suite.load(name, **overrides)` wraps it in a dm_control `control.Environment`;
+    `socnav_mj.gym.SocNavEnv` documents the same task in full.
+
+    - Observation (float32, robot frame, x along the heading): `robot` (5,) goal x, y [m], goal
+      bearing [rad], velocity x, y [m/s]; `pedestrians` (slots, 4) relative position [m] and
+      velocity [m/s] of each pedestrian; `mask` (slots,) 1 for a pedestrian row, 0 for padding.
+    - Action: `BoundedArray` (2,) in [-1, 1], the robot-frame velocity command as a fraction
+      of the maximum speed (clipped to that speed's disc).
+    - Reward: eq. (1) of the paper (collision -0.25, discomfort within 0.2 m, +1 at the goal)
+      plus the convention penalty on each violating step; see `socnav_mj.rewards`.
+    - Start: robot at rest at (0, -4) facing its goal (0, +4); pedestrians from the scenario
+      generator, seeded by the task's `random`.
+    - End: a collision or success ends the episode with discount 0; the time limit (30 s)
+      ends it with discount 1 (a truncation).
+    - Version history: v0, initial version.
+    """
 
     def __init__(self, config: TaskConfig, robot: Robot, random=None) -> None:
         super().__init__(random=random)

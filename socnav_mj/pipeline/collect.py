@@ -50,6 +50,7 @@ import torch
 
 from socnav_mj._paths import portable_path
 from socnav_mj.eval import TEST_SEEDS, VAL_SEEDS
+from socnav_mj.eval.suites import COLLECT_SEED_OFFSET, COLLECT_SEED_STRIDE, collect_episode_seed
 from socnav_mj.pipeline.common import (
     PipelineError,
     atomic_write,
@@ -64,8 +65,7 @@ except ImportError:  # pragma: no cover
 
 DATASET_FORMAT = "socnav_mj.dataset"
 DATASET_VERSION = 1
-COLLECT_SEED_OFFSET = 1_000_000_000
-SEED_STRIDE = 1_000_000
+SEED_STRIDE = COLLECT_SEED_STRIDE
 OBS_KEYS = ("robot", "pedestrians", "mask")
 STEP_KEYS = ("robot", "pedestrians", "mask", "action", "episode")
 EPISODE_KEYS = (
@@ -80,14 +80,7 @@ EPISODE_DTYPES = {"ep_expert": np.int16, "ep_seed": np.int64, "ep_success": np.b
 REFERENCE_PREFIX = "ref:"
 
 
-def collect_seed(seed: int, episode: int) -> int:
-    """Case seed of collection episode `episode` (0-based) under collect seed `seed`."""
-    if not 0 <= episode < SEED_STRIDE:
-        raise ValueError(f"episode index must be in 0..{SEED_STRIDE - 1}, got {episode}")
-    s = COLLECT_SEED_OFFSET + seed * SEED_STRIDE + episode
-    if not 0 <= s < 2**32:
-        raise ValueError(f"collect seed {seed} gives case seeds outside numpy's 32-bit range")
-    return s
+collect_seed = collect_episode_seed  # the formula lives with every other seed namespace (eval.suites)
 
 
 def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:

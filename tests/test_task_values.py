@@ -22,8 +22,8 @@ BAD_TOML = [
     ("circle15", "max_speed = 1.0", "max_speed = inf", r"\[robot\] max_speed = inf: must be a finite number > 0"),
     ("circle15", "max_speed = 1.0", "max_speed = nan", r"\[robot\] max_speed = nan: must be a finite number > 0"),
     ("circle15", "max_speed = 1.0", 'max_speed = "1.0"', r"\[robot\] max_speed = '1.0': must be a finite number > 0"),
-    ("circle15", "radius = 0.3 ", "radius = 0.0 ", r"\[robot\] radius = 0.0: must be a finite number > 0"),
-    ("circle15", "radius = 0.3 ", "radius = -0.3 ", r"\[robot\] radius = -0.3: must be a finite number > 0"),
+    ("circle15", "\nradius = 0.3 ", "\nradius = 0.0 ", r"\[robot\] radius = 0.0: must be a finite number > 0"),
+    ("circle15", "\nradius = 0.3 ", "\nradius = -0.3 ", r"\[robot\] radius = -0.3: must be a finite number > 0"),
     ("circle15", 'name = "mecanum"', "name = 5", r"\[robot\] name = 5: must be one of"),
     ("circle15", 'name = "mecanum"', 'name = "mecanum"\ndynamics = "heavy_paylod"',
      r"\[robot\] dynamics = 'heavy_paylod': unknown dynamics profile 'heavy_paylod'"),
@@ -56,12 +56,12 @@ BAD_TOML = [
     ("circle15", "time_limit = 30.0 ", "time_limit = inf ", r"\[time\] time_limit = inf: must be a finite number > 0"),
     ("circle15", 'name = "Circle15"', 'name = "Circle 15"', r"name = 'Circle 15': must be a string matching"),
     ("circle15", 'name = "Circle15"', 'name = "Circle15"\nversion = -1', r"version = -1: must be an integer >= 0"),
-    ("circle15", "robot_visible = false", "robot_visible = false\npedestrian_radius = 0.0",
+    ("circle15", "pedestrian_radius = 0.3", "pedestrian_radius = 0.0",
      r"\[crowd\] pedestrian_radius = 0.0: must be a finite number > 0"),
 ]
 
 
-@pytest.mark.parametrize("task, old, new, message", BAD_TOML, ids=[b[2].split("\n")[-1] for b in BAD_TOML])
+@pytest.mark.parametrize("task, old, new, message", BAD_TOML, ids=[b[2].strip().split("\n")[-1] for b in BAD_TOML])
 def test_bad_toml_value_is_refused_at_load(tmp_path, task, old, new, message):
     text = (TASKS_DIR / f"{task}.toml").read_text()
     assert old in text, old

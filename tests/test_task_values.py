@@ -56,6 +56,10 @@ BAD_TOML = [
     ("circle15", "time_limit = 30.0 ", "time_limit = inf ", r"\[time\] time_limit = inf: must be a finite number > 0"),
     ("circle15", 'name = "Circle15"', 'name = "Circle 15"', r"name = 'Circle 15': must be a string matching"),
     ("circle15", 'name = "Circle15"', 'name = "Circle15"\nversion = -1', r"version = -1: must be an integer >= 0"),
+    ("circle15", "robot_visible = false", 'robot_visible = "false"',
+     r"\[crowd\] robot_visible = 'false': must be true or false"),
+    ("circle15", "num_pedestrians = 15", "num_pedestrians = 15.5",
+     r"\[scenario\] num_pedestrians = 15.5: must be an integer >= 0"),
     ("circle15", "pedestrian_radius = 0.3", "pedestrian_radius = 0.0",
      r"\[crowd\] pedestrian_radius = 0.0: must be a finite number > 0"),
 ]
@@ -86,6 +90,7 @@ BAD_OVERRIDES = [
     ({"robot": 5}, r"override robot \(\[robot\] name\) = 5: must be one of"),
     ({"dynamics": "heavy_paylod"},
      r"override dynamics \(\[robot\] dynamics\) = 'heavy_paylod': unknown dynamics profile"),
+    ({"robot_visible": "yes"}, r"override robot_visible \(\[crowd\] robot_visible\) = 'yes': must be true or false"),
     ({"num_pedestrians": 2.0}, r"override num_pedestrians \(\[scenario\] num_pedestrians\) = 2.0: must be an integer >= 0"),
 ]
 

@@ -14,7 +14,8 @@ Why it looks like this:
   episodes as the adapted run. It costs one extra rollout without updates (~5 % of a DSRL episode).
 - Warm-up episodes (the first `learning_starts` steps) play the unsteered base with the reference's
   noise stream, so they are identical to their base episodes (common random numbers).
-- Episode seeds: `TRAIN_SEED_OFFSET + 100_000 * seed + episode` (>= 2000), disjoint from the test
+- Episode seeds: `TRAIN_SEED_OFFSET + 100_000 * seed + episode` (>= 2000; socnav_mj.eval.suites holds
+  every seed namespace), disjoint from the test
   (1000..1499) and validation (0..99) suites.
 - Update schedule: "step" runs `utd` gradient steps after every env step once `learning_starts`
   transitions are stored (Algorithm 1 interleaved); "episode" runs steps x utd of them after each
@@ -24,7 +25,10 @@ Why it looks like this:
   states, the update credit and the CSV byte offsets. A resumed run truncates the CSVs to those
   offsets and continues bit-identically (tests/test_adapt.py kills a run and compares parameters).
 - The base's checksum is asserted at every checkpoint and at the end.
-- `--method` picks an entry of `METHODS` (residual RL, Policy Decorator, DPPO plug in there).
+- `--method` picks an adaptation method of socnav_mj.algos.registry (residual RL, Policy Decorator,
+  DPPO plug in there); this loop feeds replay minibatches, so a method that learns from rollouts is
+  refused by name. Its config is baselines/<method>.toml, then `--preset NAME`, then `--set key=value`;
+  the resolved config is recorded and compared on resume (not the spelling of the flags).
 """
 
 from __future__ import annotations
@@ -37,8 +41,7 @@ import json
 import math
 import sys
 import time
-import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -47,9 +50,20 @@ import gymnasium
 import numpy as np
 import torch
 
+from socnav_mj.algos.hparams import parse_set
+from socnav_mj.algos.registry import get_method, method_names
 from socnav_mj.algos.replay import Batch, ReplayBuffer
+from socnav_mj.argtypes import Distinct, nonneg_int, positive_float, positive_int
 from socnav_mj.eval.rollout import Episode, run_episode
-from socnav_mj.eval.suites import TEST_SEEDS, TRAIN_SEED_OFFSET, VAL_SEEDS
+from socnav_mj.eval.suites import (
+    ADAPT_SEED_STRIDE,
+    BASE_NOISE_OFFSET,
+    TEST_SEEDS,
+    TRAIN_SEED_OFFSET,
+    VAL_SEEDS,
+    adapt_episode_seed,
+    base_noise_seed,
+)
 from socnav_mj.pipeline.common import (
     ConfigMismatchError,
     RunDirError,
@@ -64,8 +78,7 @@ from socnav_mj.pipeline.common import (
 
 CHECKPOINT_FORMAT = "socnav_mj.adapt"
 CHECKPOINT_VERSION = 1
-SEED_STRIDE = 100_000  # episodes per run seed before the seed ranges would overlap
-BASE_NOISE_OFFSET = 1_000_000_007  # base reference noise stream: Generator(BASE_NOISE_OFFSET + env seed)
+SEED_STRIDE = ADAPT_SEED_STRIDE  # episodes per run seed before the seed ranges would overlap
 
 EPISODE_COLUMNS = [
     "episode", "env_seed", "success", "collision", "timeout", "nav_time", "return",
@@ -98,23 +111,41 @@ class Adapter(Protocol):
 
 @dataclass(frozen=True)
 class MethodSpec:
-    """How to build a method: its config (from baselines/<name>.toml + overrides) and its agent."""
+    """How to build a method: its config (baselines/<name>.toml, a preset, overrides) and its agent."""
 
-    make_config: Callable[[dict[str, Any]], Any]
+    make_config: Callable[..., Any]  # (overrides, preset=None) -> checked config
     make_agent: Callable[[Any, Any, int], Adapter]  # (base, config, seed) -> agent
+    config_cls: type  # rebuilds a recorded config: config_cls(**config.json's method_config)
+    learns_from: str = "replay"
 
 
-def _dsrl_spec() -> MethodSpec:
-    from socnav_mj.algos.dsrl import DSRLAgent, DSRLConfig
+def method_spec(name: str) -> MethodSpec:
+    """The registry's adaptation method `name`, refused unless this loop can feed it (replay)."""
+    method = get_method(name, "adaptation")
+    if method.learns_from != "replay":
+        raise ValueError(f"method {name!r} learns from {method.learns_from}: not supported by this "
+                         "loop yet (socnav-mj adapt feeds off-policy replay minibatches)")
+    return MethodSpec(make_config=method.make_config,
+                      make_agent=lambda base, cfg, seed: method.make_agent(cfg, seed, base=base),
+                      config_cls=method.config_cls(), learns_from=method.learns_from)
 
-    return MethodSpec(
-        make_config=lambda overrides: DSRLConfig.from_toml(**overrides),
-        make_agent=lambda base, cfg, seed: DSRLAgent(base, cfg, seed=seed),
-    )
+
+class _MethodsView(Mapping[str, Callable[[], MethodSpec]]):
+    """name -> spec factory, a live view of the registry's adaptation methods (imported on use)."""
+
+    def __getitem__(self, name: str) -> Callable[[], MethodSpec]:
+        if name not in method_names("adaptation"):
+            raise KeyError(name)
+        return lambda: method_spec(name)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(method_names("adaptation"))
+
+    def __len__(self) -> int:
+        return len(method_names("adaptation"))
 
 
-#: method name -> spec factory (imported lazily so the CLI starts fast)
-METHODS: dict[str, Callable[[], MethodSpec]] = {"dsrl": _dsrl_spec}
+METHODS: Mapping[str, Callable[[], MethodSpec]] = _MethodsView()
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -132,6 +163,7 @@ class AdaptSettings:
     episodes: int = 5000
     update_schedule: str | None = None  # None: the method config's
     overrides: dict[str, Any] = field(default_factory=dict)  # method hyperparameters (--set)
+    preset: str | None = None  # a [presets.<name>] table of baselines/<method>.toml (--preset)
     paired_base: bool = True
     traj_window: int = 100  # record trajectories of the last this-many episodes
     checkpoint_minutes: float = 5.0
@@ -144,37 +176,38 @@ class AdaptSettings:
             ov["update_schedule"] = self.update_schedule
         return ov
 
+    def method_config(self) -> Any:
+        """The checked method config: TOML, then the preset, then the overrides (`--set`)."""
+        return method_spec(self.method).make_config(self.method_overrides(), self.preset)
+
     def identity(self) -> dict[str, Any]:
-        """The fields a resumed run must share with the original (episodes may grow)."""
+        """The fields a resumed run must share with the original (episodes may grow). The method's
+        flags are left out: the resolved config they give is compared instead (method_config)."""
         d = dataclasses.asdict(self)
-        for k in ("episodes", "checkpoint_minutes", "checkpoint_every", "traj_window"):
+        for k in ("episodes", "checkpoint_minutes", "checkpoint_every", "traj_window",
+                  *RESOLVED_IN_METHOD_CONFIG):
             d.pop(k)
         return d
 
 
+#: settings that only spell the method config: a resume compares the resolved config, so a run made
+#: with `--set noise_bound=1.0 --set init_log_std=0.0` resumes under the default that resolves the same
+RESOLVED_IN_METHOD_CONFIG = ("update_schedule", "overrides", "preset")
+
+
 def train_seed(run_seed: int, episode: int) -> int:
     """Env seed of training episode `episode` of run seed `run_seed` (never a test/val seed)."""
-    if not 0 <= episode < SEED_STRIDE:
-        raise ValueError(f"episode index {episode} outside 0..{SEED_STRIDE - 1}")
-    s = TRAIN_SEED_OFFSET + SEED_STRIDE * int(run_seed) + episode
+    s = adapt_episode_seed(run_seed, episode)
     assert s not in TEST_SEEDS and s not in VAL_SEEDS
     return s
 
 
 def base_noise(env_seed: int) -> torch.Generator:
     """The noise stream of the unsteered base on episode `env_seed` (reference runs and warm-up)."""
-    return torch.Generator().manual_seed(BASE_NOISE_OFFSET + int(env_seed))
+    return torch.Generator().manual_seed(base_noise_seed(env_seed))
 
 
-def _parse_override(text: str) -> tuple[str, Any]:
-    """`key=value` with a TOML value (`hidden=[64,64]`, `utd=0.5`, `update_order="sac_core"`)."""
-    if "=" not in text:
-        raise ValueError(f"--set expects key=value, got {text!r}")
-    key, value = text.split("=", 1)
-    try:
-        return key.strip(), tomllib.loads(f"v = {value}")["v"]
-    except tomllib.TOMLDecodeError:
-        return key.strip(), value  # bare strings: --set update_order=sac_core
+_parse_override = parse_set  # `key=value`, a TOML value: the one parser of every command's --set
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -358,10 +391,8 @@ def adapt_seed(
     """
     run_dir = Path(run_dir)
     torch.set_num_threads(settings.threads)
-    if settings.method not in METHODS:
-        raise ValueError(f"unknown method {settings.method!r}; choose one of {sorted(METHODS)}")
-    spec = METHODS[settings.method]()
-    cfg = spec.make_config(settings.method_overrides())
+    spec = method_spec(settings.method)
+    cfg = settings.method_config()
     base = base if base is not None else load_base(settings.base)
     agent = spec.make_agent(base, cfg, seed)
     env = _make_env(settings)
@@ -484,8 +515,11 @@ def load_agent(seed_dir: str | Path, base: Any = None) -> Adapter:
     seed_dir = Path(seed_dir)
     config = json.loads((seed_dir / "config.json").read_text())
     settings = AdaptSettings(**config["settings"])
-    spec = METHODS[settings.method]()
-    cfg = spec.make_config(settings.method_overrides())
+    spec = method_spec(settings.method)
+    # the recorded, resolved config: a default changed since the run (e.g. dsrl.toml's noise box)
+    # must not change the agent it rebuilds
+    cfg = spec.config_cls(**config["method_config"]) if "method_config" in config else \
+        settings.method_config()
     agent = spec.make_agent(base if base is not None else load_base(settings.base), cfg, int(config["seed"]))
     agent.load_state_dict(load_checkpoint(seed_dir / "checkpoint.pt", CHECKPOINT_FORMAT)["agent"])
     return agent
@@ -518,6 +552,8 @@ def _check_same(old: dict[str, Any], new: dict[str, Any], run_dir: Path) -> None
     """Refuse to resume with other settings, hyperparameters or base (a silent mix corrupts curves)."""
     for key in ("identity", "seed", "method_config", "base_checksum"):
         a, b = json.loads(json.dumps(old.get(key))), json.loads(json.dumps(new.get(key)))
+        if key == "identity" and isinstance(a, dict):  # runs recorded before these left identity
+            a = {k: v for k, v in a.items() if k not in RESOLVED_IN_METHOD_CONFIG}
         if a != b:
             if isinstance(a, dict) and isinstance(b, dict):
                 diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
@@ -544,6 +580,7 @@ def adapt(
     from socnav_mj.eval.protocol import analyse_run
 
     out = Path(out)
+    settings.method_config()  # unknown method, bad --preset / --set: fail before --out is created
     out.mkdir(parents=True, exist_ok=True)
     if base is None:
         base = load_base(settings.base)  # once for all seeds (fails before any work if missing)
@@ -560,7 +597,8 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     settings = AdaptSettings(
         task=args.task, method=args.method, base=args.base, robot=args.robot, dynamics=args.dynamics,
         episodes=args.episodes, update_schedule=args.update_schedule,
-        overrides=dict(_parse_override(s) for s in args.set), paired_base=not args.no_base_reference,
+        overrides=dict(parse_set(s) for s in args.set), preset=args.preset,
+        paired_base=not args.no_base_reference,
         traj_window=args.traj_window, checkpoint_minutes=args.checkpoint_minutes,
         checkpoint_every=args.checkpoint_every, threads=args.threads,
     )
@@ -586,22 +624,27 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--base", default=None, help="base policy checkpoint (default: the shipped one)")
     p.add_argument("--robot", default="mecanum", help="mecanum or holonomic")
     p.add_argument("--dynamics", default=None, help="dynamics profile, e.g. heavy_payload")
-    p.add_argument("--episodes", type=int, default=5000)
-    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--episodes", type=positive_int, default=5000)
+    p.add_argument("--seeds", type=nonneg_int, nargs="+", default=[0], action=Distinct)
     p.add_argument("--out", required=True, help="run directory (one seed_<s>/ per seed)")
     p.add_argument("--resume", action="store_true", help="continue the runs found in --out")
     p.add_argument("--update-schedule", choices=["step", "episode"], default=None,
                    help="step: utd updates per env step; episode: steps x utd after each episode")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a method hyperparameter (TOML value), e.g. --set learning_starts=500")
-    p.add_argument("--window", type=int, default=100, help="episodes per protocol window (HITL: 50)")
+    p.add_argument("--preset", default=None, metavar="NAME",
+                   help="apply the [presets.NAME] table of baselines/<method>.toml before --set, "
+                        "e.g. --preset paper_box (DSRL: the paper's [-3, 3] noise box)")
+    p.add_argument("--window", type=positive_int, default=100,
+                   help="episodes per protocol window (HITL: 50)")
     p.add_argument("--no-base-reference", action="store_true",
                    help="skip the paired base episodes (then the protocol has no reference)")
-    p.add_argument("--traj-window", type=int, default=100,
+    p.add_argument("--traj-window", type=nonneg_int, default=100,
                    help="record trajectories (adapted and base) of the last N episodes")
-    p.add_argument("--checkpoint-minutes", type=float, default=5.0)
-    p.add_argument("--checkpoint-every", type=int, default=0, help="also checkpoint every N episodes")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (1: reproducible)")
+    p.add_argument("--checkpoint-minutes", type=positive_float, default=5.0)
+    p.add_argument("--checkpoint-every", type=nonneg_int, default=0,
+                   help="also checkpoint every N episodes")
+    p.add_argument("--threads", type=positive_int, default=1, help="torch threads (1: reproducible)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_adapt)

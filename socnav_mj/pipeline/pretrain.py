@@ -19,8 +19,9 @@ Two budget choices (hparams `warmup_policy`, `progress_shaping`; sources in base
   20k QSM updates x 3 seeds, 0 % success) learned to run away from the crowd and time out. With
   gamma = 1 standing still earns nothing, retreating costs, and a collision forfeits the progress not
   yet made, c*d_T, besides its -0.25; the price is that it is not exactly policy-invariant.
-Training episode k of seed S uses case seed TRAIN_SEED_OFFSET + S * 1_000_000 + k, so runs are
-reproducible and never overlap the validation (0..99) or test (1000..1499) cases.
+Training episode k of seed S uses case seed TRAIN_SEED_OFFSET + S * 1_000_000 + k
+(socnav_mj.eval.suites, with every other seed namespace), so runs are reproducible and never
+overlap the validation (0..99) or test (1000..1499) cases.
 
 Resume is exact: a checkpoint (every `checkpoint_every_s` of wall time, at the end, and on
 SIGTERM/SIGINT) holds the agent (networks, optimisers, its torch Generator), the replay buffer, the
@@ -45,7 +46,6 @@ import signal
 import sys
 import threading
 import time
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,11 +54,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from socnav_mj.algos.hparams import load_hparams
-from socnav_mj.algos.qsm import QSMAgent, QSMConfig
+from socnav_mj.algos.hparams import HParamError, check_overrides, parse_sets
+from socnav_mj.algos.qsm import QSMAgent
+from socnav_mj.algos.registry import METHODS, get_method, method_names
 from socnav_mj.algos.replay import ReplayBuffer
-from socnav_mj.algos.sac import SACAgent, SACConfig
+from socnav_mj.algos.sac import SACAgent
+from socnav_mj.argtypes import nonneg_int, positive_float, positive_int
 from socnav_mj.eval import TRAIN_SEED_OFFSET, evaluate, suite_seeds
+from socnav_mj.eval.suites import PRETRAIN_EVAL_GENERATOR_SEED, pretrain_episode_seed
 from socnav_mj.pipeline.common import (
     CheckpointError,
     ConfigMismatchError,
@@ -76,7 +79,10 @@ from socnav_mj.pipeline.common import (
 
 CKPT_FORMAT = "socnav_mj.pretrain.checkpoint/1"
 EXPERT_FORMAT = "socnav_mj.expert/1"
-ALGOS: dict[str, tuple[type, type]] = {"sac": (SACAgent, SACConfig), "qsm": (QSMAgent, QSMConfig)}
+#: the experts' methods, a view of socnav_mj.algos.registry: name -> (agent class, config class)
+ALGOS: dict[str, tuple[type, type]] = {
+    name: (METHODS[name].agent_cls(), METHODS[name].config_cls()) for name in method_names("expert")
+}
 #: the fields of config.json that must match to resume a run directory (`steps` may grow)
 IDENTITY_KEYS = ("algo", "task", "robot", "seed", "hparams", "eval_every", "eval_episodes")
 LOSS_KEYS: dict[str, tuple[str, ...]] = {
@@ -88,7 +94,7 @@ EVAL_COLS = (
     "env_steps", "episodes", "updates", "wall_s", "success_rate", "collision_rate",
     "timeout_rate", "nav_time", "return", "discounted_return", "eval_s",
 )  # fmt: skip
-EVAL_GENERATOR_SEED = 12345  # QSM's DDPM chain is stochastic even for "deterministic" actions
+EVAL_GENERATOR_SEED = PRETRAIN_EVAL_GENERATOR_SEED  # QSM's DDPM chain is stochastic even when deterministic
 
 
 def progress_cols(algo: str) -> tuple[str, ...]:
@@ -97,8 +103,8 @@ def progress_cols(algo: str) -> tuple[str, ...]:
 
 
 def train_episode_seed(seed: int, episode: int) -> int:
-    """Case seed of training episode `episode` (0-based) of run seed `seed`."""
-    return TRAIN_SEED_OFFSET + seed * 1_000_000 + episode
+    """Case seed of training episode `episode` (0-based) of run seed `seed` (eval.suites)."""
+    return pretrain_episode_seed(seed, episode)
 
 
 def normalize_task(task: str) -> str:
@@ -123,51 +129,26 @@ def make_env(task: str, robot: str) -> Any:
 
 
 def parse_overrides(algo: str, items: Sequence[str] | Mapping[str, Any]) -> dict[str, Any]:
-    """`["key=value", ...]` (TOML values; bare words are strings) -> validated dict.
+    """`["key=value", ...]` (`--set`, TOML values; bare words are strings) -> checked dict.
 
-    Keys must be fields of the algorithm's config and values must have the type of the value in
-    baselines/<algo>.toml (an int is accepted for a float), so a typo cannot silently do nothing.
+    Keys must be fields of the algorithm's config and values of the field's type (an int is taken
+    for a float), so a typo cannot silently do nothing (hparams.parse_set / check_overrides, shared by
+    every command). Ranges are checked when the config is built (`make_config`).
     """
     if algo not in ALGOS:
         raise PipelineError(f"unknown algo {algo!r}; choose one of {sorted(ALGOS)}")
-    defaults = load_hparams(algo)
-    if isinstance(items, Mapping):
-        pairs = list(items.items())
-    else:
-        pairs = []
-        for item in items:
-            key, sep, text = item.partition("=")
-            if not sep:
-                raise PipelineError(f"override {item!r} is not key=value")
-            try:
-                value = tomllib.loads(f"v = {text.strip()}")["v"]
-            except tomllib.TOMLDecodeError:
-                value = text.strip()
-            pairs.append((key.strip(), value))
-    out: dict[str, Any] = {}
-    for key, value in pairs:
-        if key not in defaults:
-            raise PipelineError(
-                f"unknown {algo} hyperparameter {key!r} in override (known: {sorted(defaults)})"
-            )
-        ref = defaults[key]
-        if isinstance(ref, float) and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-        ok = type(value) is type(ref) or (  # target_entropy: "auto" or a float
-            key == "target_entropy" and isinstance(value, int | float | str)
-        )
-        if not ok:
-            raise PipelineError(
-                f"override {key}={value!r}: expected {type(ref).__name__} like the "
-                f"baselines/{algo}.toml value {ref!r}"
-            )
-        out[key] = value
-    return out
+    try:
+        return check_overrides(ALGOS[algo][1], parse_sets(items), algo)
+    except HParamError as e:
+        raise PipelineError(str(e)) from None
 
 
-def make_config(algo: str, overrides: Mapping[str, Any]) -> Any:
-    _, cfg_cls = ALGOS[algo]
-    return cfg_cls.from_toml(**parse_overrides(algo, overrides))
+def make_config(algo: str, overrides: Mapping[str, Any], preset: str | None = None) -> Any:
+    """The checked config: baselines/<algo>.toml, then `[presets.<preset>]`, then `overrides`."""
+    try:
+        return get_method(algo, "expert").make_config(parse_overrides(algo, overrides), preset)
+    except HParamError as e:
+        raise PipelineError(str(e)) from None
 
 
 def make_agent(algo: str, cfg: Any, seed: int) -> SACAgent | QSMAgent:
@@ -221,6 +202,7 @@ class RunSpec:
     eval_episodes: int = 50  # first E seeds of suite_seeds("val")
     checkpoint_every_s: float = 300.0  # wall seconds between checkpoints (does not change results)
     overrides: dict[str, Any] = field(default_factory=dict)
+    preset: str | None = None  # a [presets.<name>] table of baselines/<algo>.toml, applied before overrides
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -244,6 +226,7 @@ def run_record(spec: RunSpec, cfg: Any, command: Sequence[str] | None) -> dict[s
         "eval_suite": "val",
         "checkpoint_every_s": spec.checkpoint_every_s,
         "overrides": dict(spec.overrides),
+        "preset": spec.preset,
         "hparams": dataclasses.asdict(cfg),
         "train_seed_offset": TRAIN_SEED_OFFSET,
         "train_episode_seed": "train_seed_offset + seed * 1_000_000 + episode",
@@ -361,7 +344,7 @@ class Pretrainer:
         torch.set_num_threads(1)  # 2 shared cores; also part of bit-exact reproducibility
         self.spec, self.out, self.progress = spec, Path(out), progress
         self.log = log or (lambda msg: print(msg, file=sys.stderr))
-        self.cfg = make_config(spec.algo, spec.overrides)
+        self.cfg = make_config(spec.algo, spec.overrides, spec.preset)
         record = run_record(spec, self.cfg, command)
         self.ckpt_path = self.out / "checkpoint.pt"
         self.expert_path = self.out / "expert.pt"
@@ -680,7 +663,7 @@ def train(
             cfg_path = Path(out) / "config.json"
             if cfg_path.exists():
                 check_same_run(json.loads(cfg_path.read_text()),
-                               run_record(spec, make_config(spec.algo, spec.overrides), None),
+                               run_record(spec, make_config(spec.algo, spec.overrides, spec.preset), None),
                                str(cfg_path))  # fmt: skip
             loop = state["loop"]
             return {"out": str(out), "algo": spec.algo, "seed": spec.seed, "complete": True,
@@ -740,17 +723,21 @@ def register(sub: Any) -> None:
     pt.add_argument("--algo", required=True, choices=sorted(ALGOS))
     pt.add_argument("--task", default="Square30")
     pt.add_argument("--robot", default="holonomic")
-    pt.add_argument("--seed", type=int, default=0)
-    pt.add_argument("--steps", type=int, required=True, help="total env steps of the run")
+    pt.add_argument("--seed", type=nonneg_int, default=0)
+    pt.add_argument("--steps", type=positive_int, required=True, help="total env steps of the run")
     pt.add_argument("--out", required=True, help="run directory")
     pt.add_argument("--resume", action="store_true",
                     help="continue the run in --out (a fresh start if it holds none)")
-    pt.add_argument("--eval-every", type=int, default=5000,
+    pt.add_argument("--eval-every", type=nonneg_int, default=5000,
                     help="env steps between validation evaluations (0: only at the end)")
-    pt.add_argument("--eval-episodes", type=int, default=50, help="first E validation seeds")
-    pt.add_argument("--checkpoint-every", type=float, default=300.0, help=argparse.SUPPRESS)
-    pt.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
-                    help=argparse.SUPPRESS)  # baselines/<algo>.toml key=TOML value (tests, budget)
+    pt.add_argument("--eval-episodes", type=nonneg_int, default=50, help="first E validation seeds")
+    pt.add_argument("--checkpoint-every", type=positive_float, default=300.0, help=argparse.SUPPRESS)
+    pt.add_argument("--set", "--override", dest="set", action="append", default=[],
+                    metavar="KEY=VALUE",
+                    help="override a baselines/<algo>.toml hyperparameter with a TOML value, e.g. "
+                         "--set init_alpha=0.01 (--override: deprecated alias)")
+    pt.add_argument("--preset", default=None,
+                    help="apply the [presets.NAME] table of baselines/<algo>.toml before --set")
     pt.add_argument("--no-progress", action="store_true")
     pt.add_argument("--json", action="store_true")
     pt.set_defaults(func=cmd_pretrain)
@@ -762,14 +749,15 @@ def cmd_pretrain(args: Any) -> int:
         algo=args.algo, task=args.task, robot=args.robot, seed=args.seed, steps=args.steps,
         eval_every=args.eval_every, eval_episodes=args.eval_episodes,
         checkpoint_every_s=args.checkpoint_every,
-        overrides=parse_overrides(args.algo, args.override),
+        overrides=parse_overrides(args.algo, args.set), preset=args.preset,
     )  # fmt: skip
     command = ["socnav-mj", "pretrain", "--algo", args.algo, "--task", args.task,
                "--robot", args.robot, "--seed", str(args.seed), "--steps", str(args.steps),
                "--out", str(args.out), "--eval-every", str(args.eval_every),
                "--eval-episodes", str(args.eval_episodes),
                "--checkpoint-every", str(args.checkpoint_every)]  # fmt: skip
-    command += [x for o in args.override for x in ("--override", o)]
+    command += ["--preset", args.preset] * (args.preset is not None)
+    command += [x for o in args.set for x in ("--set", o)]
     command += ["--resume"] * bool(args.resume)
     result = train(spec, args.out, resume=args.resume, progress=not args.no_progress,
                    command=command)  # fmt: skip

@@ -533,10 +533,9 @@ class DiffusionPolicy(nn.Module):
             "checksum": self.checksum(),
             "metadata": meta,
         }
-        path = os.fspath(path)
-        tmp = f"{path}.tmp"
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
+        from socnav_mj.pipeline.common import atomic_torch_save  # unique temporary name + fsync
+
+        atomic_torch_save(os.fspath(path), payload)
 
     @classmethod
     def load(

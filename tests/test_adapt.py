@@ -102,7 +102,7 @@ def test_sigkill_and_resume_is_bit_identical(reference: Path, tmp_path: Path) ->
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "socnav_mj.pipeline.adapt", "--task", "Corridor5KeepRight", "--robot",
            "holonomic", "--base", str(base_path), "--episodes", "6", "--seeds", "0", "--out", str(out),
-           "--checkpoint-every", "2", "--no-progress", "--json"]
+           "--checkpoint-every-episodes", "2", "--no-progress", "--json"]
     cmd += [a for k, v in TINY.items() for a in ("--set", f"{k}={v}".replace(" ", ""))]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     # traj_window is not a CLI flag (default 100 >= 6 episodes); the reference recorded 2, which only

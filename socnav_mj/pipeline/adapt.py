@@ -20,7 +20,8 @@ Why it looks like this:
 - Update schedule: "step" runs `utd` gradient steps after every env step once `learning_starts`
   transitions are stored (Algorithm 1 interleaved); "episode" runs steps x utd of them after each
   episode, as the paper's HITL runs.
-- Checkpoints at episode boundaries, atomically, every `--checkpoint-minutes` and at the end: agent
+- Checkpoints at episode boundaries, atomically, every `--checkpoint-every` minutes, every
+  `--checkpoint-every-episodes`, on SIGTERM/SIGINT (then exit 128 + signal) and at the end: agent
   (networks, optimisers, temperature, its RNG), the replay buffer, the loop's numpy/python/torch RNG
   states, the update credit and the CSV byte offsets. A resumed run truncates the CSVs to those
   offsets and continues bit-identically (tests/test_adapt.py kills a run and compares parameters).
@@ -34,7 +35,6 @@ Why it looks like this:
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import io
 import json
@@ -67,14 +67,13 @@ from socnav_mj.eval.suites import (
 from socnav_mj.pipeline.common import (
     ConfigMismatchError,
     RunDirError,
-    atomic_torch_save,
     atomic_write_json,
     capture_rng,
-    csv_truncate,
     load_checkpoint,
     package_versions,
     restore_rng,
 )
+from socnav_mj.pipeline.run_folder import CsvLog, RunFolder, StopSignals, resume_hint
 
 CHECKPOINT_FORMAT = "socnav_mj.adapt"
 CHECKPOINT_VERSION = 1
@@ -90,6 +89,8 @@ TRAIN_COLUMNS = [
     "actor_loss", "alpha", "entropy", "q_mean", "env_s", "act_s", "update_s", "wall_s",
 ]
 _DIAG = ("critic_loss", "noise_critic_loss", "actor_loss", "alpha", "entropy", "q_mean")
+#: what makes up a seed folder's data (a fresh start into a folder holding any of it is refused)
+SEED_DATA = ("config.json", "episodes.csv", "base_episodes.csv", "traj")
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -336,28 +337,11 @@ def _save_traj(path: Path, ep: Episode) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-class _CsvLog:
-    """Append-only CSV whose byte offset goes into the checkpoint (resume truncates to it)."""
-
-    def __init__(self, path: Path, columns: list[str], offset: int | None) -> None:
-        self.path, self.columns = path, columns
-        if offset is None:
-            path.write_text(",".join(columns) + "\n")
-        else:
-            csv_truncate(path, offset)
-        self.f = open(path, "a", newline="")  # noqa: SIM115 - closed by close()
-        self.writer = csv.DictWriter(self.f, columns, extrasaction="ignore")
+class _CsvLog(CsvLog):
+    """The run folder's CSV log with floats written as `%.6g` (the logs' format since the start)."""
 
     def write(self, row: dict[str, Any]) -> None:
-        self.writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
-        self.f.flush()
-
-    def offset(self) -> int:
-        self.f.flush()
-        return self.f.tell()
-
-    def close(self) -> None:
-        self.f.close()
+        super().write({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
 
 
 def _make_env(s: AdaptSettings) -> gymnasium.Env:
@@ -383,11 +367,14 @@ def adapt_seed(
     progress: bool = True,
     base: Any = None,
     crash_after: int | None = None,
+    stop: StopSignals | None = None,
 ) -> dict[str, Any]:
     """Train one run seed into `run_dir` (creating or resuming it); returns a small summary.
 
     `base` (a BasePolicy/DiffusionPolicy) skips loading `settings.base` (tests pass toy bases).
     `crash_after` (tests): raise after that many episodes are logged, without checkpointing.
+    `stop`: when it has caught SIGTERM/SIGINT, the episode in progress is finished, checkpointed
+    and the run returns early with `stopped_by_signal` set.
     """
     run_dir = Path(run_dir)
     torch.set_num_threads(settings.threads)
@@ -417,35 +404,41 @@ def adapt_seed(
     }
     offsets: dict[str, int | None] = {"episodes.csv": None, "base_episodes.csv": None}
     episode = 0
-    if ckpt_path.exists():
-        if not resume:
-            raise RunDirError(f"{run_dir} already holds a run; pass --resume to continue it or pick a new --out")
-        old = json.loads((run_dir / "config.json").read_text())
-        _check_same(old, config, run_dir)
-        target, was = settings.episodes, old["settings"]["episodes"]
-        if target > was:  # an extended run records its new target, and what it was before
-            old["episodes_history"] = [*old.get("episodes_history", [was]), target]
-            old["settings"]["episodes"] = target
-            atomic_write_json(run_dir / "config.json", old)
-        state = load_checkpoint(ckpt_path, CHECKPOINT_FORMAT)
-        agent.load_state_dict(state["agent"])
-        replay.load_state_dict(state["replay"])
-        loop.load_state_dict(state["loop"])
-        episode = int(state["episode"])
-        offsets = dict(state["csv_offsets"])
-    else:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(run_dir / "config.json", config)
-    (run_dir / "traj").mkdir(exist_ok=True)
-    log = _CsvLog(run_dir / "episodes.csv", EPISODE_COLUMNS + TRAIN_COLUMNS, offsets["episodes.csv"])
-    base_log = _CsvLog(run_dir / "base_episodes.csv", EPISODE_COLUMNS, offsets["base_episodes.csv"])
+    # everything above is validated and built: only now is the folder created and locked
+    folder = RunFolder(run_dir, data_names=SEED_DATA).acquire()
+    try:
+        if folder.prepare(resume):
+            old = folder.read_config()
+            _check_same(old, config, run_dir)
+            target, was = settings.episodes, old["settings"]["episodes"]
+            if target > was:  # an extended run records its new target, and what it was before
+                old["episodes_history"] = [*old.get("episodes_history", [was]), target]
+                old["settings"]["episodes"] = target
+                folder.write_config(old)
+            state = folder.load_checkpoint(CHECKPOINT_FORMAT)
+            agent.load_state_dict(state["agent"])
+            replay.load_state_dict(state["replay"])
+            loop.load_state_dict(state["loop"])
+            episode = int(state["episode"])
+            offsets = dict(state["csv_offsets"])
+        else:
+            folder.write_config(config)
+        (run_dir / "traj").mkdir(exist_ok=True)
+        log = _CsvLog(run_dir / "episodes.csv", EPISODE_COLUMNS + TRAIN_COLUMNS,
+                      offsets["episodes.csv"])
+        base_log = _CsvLog(run_dir / "base_episodes.csv", EPISODE_COLUMNS,
+                           offsets["base_episodes.csv"])
+    except BaseException:
+        folder.release()
+        env.close()
+        raise
     train_env = _Recorder(env, loop)
     base_env = _make_env(settings) if settings.paired_base else None
     policy = _PolicyView(loop.act)
 
     def checkpoint() -> None:
         agent.assert_base_unchanged()
-        atomic_torch_save(ckpt_path, {
+        folder.save_checkpoint({
             "format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION,
             "episode": episode, "agent": agent.state_dict(),
             "replay": replay.state_dict(as_torch=True), "loop": loop.state_dict(),
@@ -491,9 +484,12 @@ def adapt_seed(
                 raise _SimulatedCrash(f"simulated crash after episode {episode}")
             due = time.monotonic() - last_ckpt >= 60.0 * settings.checkpoint_minutes
             every = settings.checkpoint_every > 0 and episode % settings.checkpoint_every == 0
-            if due or every or episode == settings.episodes:
+            stopping = stop is not None and stop.stop
+            if due or every or stopping or episode == settings.episodes:
                 checkpoint()
                 last_ckpt = time.monotonic()
+            if stopping:
+                break
         if episode == settings.episodes and not ckpt_path.exists():
             checkpoint()
         agent.assert_base_unchanged()
@@ -505,9 +501,12 @@ def adapt_seed(
             base_env.close()
         if pbar is not None:
             pbar.close()
+        folder.release()
     return {"seed": seed, "episodes": episode, "total_steps": loop.total_steps,
             "updates": loop.updates, **{k: round(v, 3) for k, v in loop.timers.items()},
-            "base_checksum": agent.base.checksum()}
+            "base_checksum": agent.base.checksum(),
+            "stopped_by_signal": stop.signum if stop is not None and episode < settings.episodes
+            else None}
 
 
 def load_agent(seed_dir: str | Path, base: Any = None) -> Adapter:
@@ -576,20 +575,40 @@ def adapt(
     window: int = 100,
     base: Any = None,
 ) -> dict[str, Any]:
-    """Run (or resume) every seed into `out/seed_<s>/`, then summarise with the paper's protocol."""
+    """Run (or resume) every seed into `out/seed_<s>/`, then summarise with the paper's protocol.
+
+    `out` is the run folder, locked for the whole call; each `seed_<s>/` is a run folder too. With
+    `resume`, seeds that hold a checkpoint continue and seeds not started yet start (a multi-seed
+    run killed during seed 0 resumes), but at least one seed must hold a checkpoint. SIGTERM/SIGINT
+    stop after the current episode: the result then has `stopped_by_signal` and no analysis.
+    """
     from socnav_mj.eval.protocol import analyse_run
 
     out = Path(out)
-    settings.method_config()  # unknown method, bad --preset / --set: fail before --out is created
-    out.mkdir(parents=True, exist_ok=True)
+    settings.method_config()  # unknown method, bad --preset / --set: fail now
+    _make_env(settings).close()  # bad task/robot/dynamics: fail before --out is created
     if base is None:
         base = load_base(settings.base)  # once for all seeds (fails before any work if missing)
-    runs = [adapt_seed(settings, s, out / f"seed_{s}", resume=resume, progress=progress, base=base)
-            for s in seeds]
-    analysis = analyse_run(out, window=min(window, settings.episodes), task=settings.task)
-    result = {"task": settings.task, "method": settings.method, "out": str(out), "runs": runs,
-              "window": analysis["window"], "final": analysis["final"], "checks": analysis["checks"]}
-    atomic_write_json(out / "adapt_summary.json", result)
+    runs: list[dict[str, Any]] = []
+    with RunFolder(out, data_names=("adapt_summary.json",)) as folder, \
+            StopSignals() as stop:
+        seed_folders = {s: RunFolder(out / f"seed_{s}", data_names=SEED_DATA) for s in seeds}
+        if resume and not any(f.has_checkpoint for f in seed_folders.values()):
+            raise RunDirError(f"cannot --resume {out}: no seed_<s>/checkpoint.pt to resume from "
+                              f"(seeds {list(seeds)}); start without --resume into an empty --out")
+        for s, sf in seed_folders.items():
+            runs.append(adapt_seed(settings, s, sf.path, resume=resume and bool(sf.existing_data()),
+                                   progress=progress, base=base, stop=stop))
+            if stop.stop:
+                break
+        result: dict[str, Any] = {"task": settings.task, "method": settings.method, "out": str(out),
+                                  "runs": runs}
+        if stop.stop:
+            return result | {"stopped_by_signal": stop.signum}
+        analysis = analyse_run(out, window=min(window, settings.episodes), task=settings.task)
+        result |= {"window": analysis["window"], "final": analysis["final"],
+                   "checks": analysis["checks"]}
+        atomic_write_json(folder.path / "adapt_summary.json", result)
     return result
 
 
@@ -600,10 +619,16 @@ def cmd_adapt(args: argparse.Namespace) -> int:
         overrides=dict(parse_set(s) for s in args.set), preset=args.preset,
         paired_base=not args.no_base_reference,
         traj_window=args.traj_window, checkpoint_minutes=args.checkpoint_minutes,
-        checkpoint_every=args.checkpoint_every, threads=args.threads,
+        checkpoint_every=args.checkpoint_every_episodes, threads=args.threads,
     )
     result = adapt(settings, args.seeds, args.out, resume=args.resume,
                    progress=not args.no_progress, window=args.window)
+    if result.get("stopped_by_signal"):  # checkpointed but unfinished: not a success for scripts
+        print(f"socnav-mj adapt: stopped by signal {result['stopped_by_signal']}; checkpoint "
+              f"written. {resume_hint(_adapt_command(args))}", file=sys.stderr)
+        if args.json:
+            print(json.dumps(result))
+        return 128 + int(result["stopped_by_signal"])
     if args.json:
         print(json.dumps(result))
     else:
@@ -613,6 +638,24 @@ def cmd_adapt(args: argparse.Namespace) -> int:
               f"{settings.episodes} episodes -> {args.out}")
         print(format_final(result))
     return 0
+
+
+def _adapt_command(args: argparse.Namespace) -> list[str]:
+    """The `socnav-mj adapt` command line of parsed `args` (for the resume hint)."""
+    cmd = ["socnav-mj", "adapt", "--task", args.task, "--method", args.method, "--robot",
+           str(args.robot), "--episodes", str(args.episodes), "--seeds", *map(str, args.seeds),
+           "--out", str(args.out)]
+    for flag, value in (("--base", args.base), ("--dynamics", args.dynamics),
+                        ("--update-schedule", args.update_schedule)):
+        cmd += [flag, str(value)] if value is not None else []
+    cmd += ["--preset", args.preset] * (args.preset is not None)
+    cmd += [x for o in args.set for x in ("--set", o)]
+    cmd += ["--window", str(args.window), "--traj-window", str(args.traj_window),
+            "--checkpoint-every", str(args.checkpoint_minutes),
+            "--checkpoint-every-episodes", str(args.checkpoint_every_episodes),
+            "--threads", str(args.threads)]
+    cmd += ["--no-base-reference"] * args.no_base_reference + ["--json"] * args.json
+    return cmd + ["--no-progress"] * args.no_progress
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -641,9 +684,10 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="skip the paired base episodes (then the protocol has no reference)")
     p.add_argument("--traj-window", type=nonneg_int, default=100,
                    help="record trajectories (adapted and base) of the last N episodes")
-    p.add_argument("--checkpoint-minutes", type=positive_float, default=5.0)
-    p.add_argument("--checkpoint-every", type=nonneg_int, default=0,
-                   help="also checkpoint every N episodes")
+    p.add_argument("--checkpoint-every", dest="checkpoint_minutes", type=positive_float, default=5.0,
+                   metavar="MINUTES", help="minutes of wall time between checkpoints (default 5)")
+    p.add_argument("--checkpoint-every-episodes", type=nonneg_int, default=0, metavar="N",
+                   help="also checkpoint every N episodes (0: off)")
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads (1: reproducible)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--no-progress", action="store_true")

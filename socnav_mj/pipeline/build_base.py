@@ -24,7 +24,12 @@ import torch
 
 from socnav_mj._paths import ASSETS_DIR, from_portable, portable_path
 from socnav_mj.pipeline.collect import CollectSpec, collect, resolve_expert, sha256_file
-from socnav_mj.pipeline.common import PipelineError, atomic_write_json, package_versions
+from socnav_mj.pipeline.common import (
+    PipelineError,
+    atomic_write,
+    atomic_write_json,
+    package_versions,
+)
 from socnav_mj.pipeline.distill import add_spec_args, distill, spec_flags, spec_from_args
 
 EXPERTS_DIR = ASSETS_DIR / "policies" / "experts"
@@ -52,9 +57,11 @@ def ensure_expert(algo: str, seed: int, *, experts_dir: Path, out: Path, task: s
         ) from exc
     run = out / "experts" / expert_name(algo, seed)
     spec = pretrain.RunSpec(algo=algo, task=task, robot=robot, seed=seed, steps=steps_pretrain)
+    resume = (run / "checkpoint.pt").is_file()  # continue a killed build; --resume needs a checkpoint
     command = ["socnav-mj", "pretrain", "--algo", algo, "--task", task, "--robot", robot,
-               "--seed", str(seed), "--steps", str(steps_pretrain), "--out", str(run), "--resume"]  # fmt: skip
-    result = pretrain.train(spec, run, resume=True, progress=progress, command=command)
+               "--seed", str(seed), "--steps", str(steps_pretrain), "--out", str(run),
+               *["--resume"] * resume]  # fmt: skip
+    result = pretrain.train(spec, run, resume=resume, progress=progress, command=command)
     path = run / "expert.pt"
     if not path.is_file():
         raise PipelineError(f"pretrain finished without writing {path}")
@@ -111,11 +118,13 @@ def build_base(
 
         dspec = DistillSpec(steps=steps_distill)
     base = out / "base.pt"
+    resume = (out / "distill" / "state.pt").is_file()
     dcmd = ["socnav-mj", "distill", *[x for d in datasets for x in ("--data", d)], "--out", str(base),
-            "--steps", str(steps_distill), "--run-dir", str(out / "distill"), "--resume",
+            "--steps", str(steps_distill), "--run-dir", str(out / "distill"), *["--resume"] * resume,
             *(spec_flags(distill_args) if distill_args is not None else [])]  # fmt: skip
-    dres = distill(datasets, base, dspec, run_dir=out / "distill", resume=True, progress=progress,
-                   command=dcmd)  # fmt: skip
+    minutes = getattr(distill_args, "checkpoint_minutes", 5.0)
+    dres = distill(datasets, base, dspec, run_dir=out / "distill", resume=resume, progress=progress,
+                   command=dcmd, checkpoint_minutes=minutes)  # fmt: skip
     result = {
         "algo": algo, "seeds": list(seeds), "task": task, "robot": robot, "out": str(out),
         "base": str(base), "experts": experts, "datasets": datasets,
@@ -126,9 +135,8 @@ def build_base(
     if export is not None:
         export = Path(export)
         export.parent.mkdir(parents=True, exist_ok=True)
-        tmp = export.with_name(export.name + ".tmp")
-        shutil.copyfile(base, tmp)
-        tmp.replace(export)
+        with open(base, "rb") as src:  # temporary file + fsync + rename: never a half-copied export
+            atomic_write(export, lambda f: shutil.copyfileobj(src, f))
         result["exported"] = str(export)
         sidecar = export.with_suffix(".json")
         previous = json.loads(sidecar.read_text()) if sidecar.exists() else {}

@@ -13,7 +13,8 @@ Why these choices:
   holds the **EMA weights** (DPPO's loader prefers EMA too); `--no-ema` saves the raw weights. Both raw
   and EMA losses on a held-out split (whole episodes, `val_fraction`) are logged at every checkpoint with
   fixed timesteps/noises, so the numbers are comparable across checkpoints.
-- **Resumable**: `<run-dir>/state.pt` (every `checkpoint_every` steps and at the end) holds the model, EMA,
+- **Resumable**: `<run-dir>/state.pt` (every `--checkpoint-every-steps` steps, every `--checkpoint-every`
+  minutes, on SIGTERM/SIGINT and at the end; the run folder is locked while it trains) holds the model, EMA,
   optimiser, both torch Generators (minibatch indices and DDPM t/ε draws), the loss window and the CSV
   byte offsets, so `--resume` continues bit-identically to an uninterrupted run. `config.json` must
   match (datasets by sha256, all hyperparameters) or resume is refused.
@@ -48,13 +49,10 @@ from socnav_mj.pipeline.collect import OBS_KEYS, load_dataset, sha256_file
 from socnav_mj.pipeline.common import (
     ConfigMismatchError,
     PipelineError,
-    RunDirError,
-    atomic_torch_save,
-    atomic_write_json,
     csv_truncate,
-    load_checkpoint,
     package_versions,
 )
+from socnav_mj.pipeline.run_folder import RunFolder, StopSignals, identity_diffs, resume_hint
 from socnav_mj.policies.base import make_encoder
 
 try:
@@ -250,6 +248,10 @@ def _read_loss_curve(path: Path, max_points: int = 200) -> list[list[float]]:
 
 
 # ---------------------------------------------------------------------------------- training
+#: what makes up a distill run folder's data (a fresh start into a folder holding any of it is refused)
+DISTILL_DATA = ("config.json", "loss.csv", "val.csv")
+
+
 def distill(
     data: Sequence[str | Path],
     out: str | Path,
@@ -260,16 +262,41 @@ def distill(
     progress: bool = True,
     command: Sequence[str] | None = None,
     stop_after: int | None = None,
+    checkpoint_minutes: float = 5.0,
 ) -> dict[str, Any]:
     """Train the base policy on pooled `data`; saves `out` (DiffusionPolicy.save) and returns a summary.
 
-    `stop_after` ends this call after that many steps (with a checkpoint), as a kill would: tests use it
-    to check that `resume=True` continues exactly.
+    The run folder `run_dir` (default runs/distill/<out stem>) is locked for the whole call and only
+    created once the data and the model are built. Checkpoints (`state.pt`) every
+    `spec.checkpoint_every` steps (with a held-out loss row), every `checkpoint_minutes` of wall time
+    and on SIGTERM/SIGINT (then the summary has `stopped_by_signal`). `stop_after` ends this call
+    after that many steps (with a checkpoint), as a kill would: tests use it to check that
+    `resume=True` continues exactly.
     """
     out = Path(out)
     run = Path(run_dir) if run_dir is not None else Path("runs") / "distill" / out.stem
-    run.mkdir(parents=True, exist_ok=True)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    folder = RunFolder(run, checkpoint="state.pt", data_names=DISTILL_DATA)
+    try:
+        return _distill(data, out, spec, folder, resume=resume, progress=progress, command=command,
+                        stop_after=stop_after, checkpoint_minutes=checkpoint_minutes)
+    finally:
+        folder.release()
+
+
+def _distill(
+    data: Sequence[str | Path],
+    out: Path,
+    spec: DistillSpec,
+    folder: RunFolder,
+    *,
+    resume: bool,
+    progress: bool,
+    command: Sequence[str] | None,
+    stop_after: int | None,
+    checkpoint_minutes: float,
+) -> dict[str, Any]:
+    """`distill` on an unlocked `folder`, which it locks once everything is validated."""
+    run = folder.path
     pool = load_pool(data, spec.val_fraction, spec.seed, mirror=spec.mirror)
     spec_json = json.loads(json.dumps(asdict(spec)))
     if not spec.mirror:  # runs from before the flag existed keep an identical config (resumable)
@@ -278,7 +305,6 @@ def distill(
               "datasets": [{"sha256": s["sha256"], "steps": s["steps"]} for s in pool.sources],
               "encoder_config": spec.encoder_config(),
               "diffusion_config": json.loads(json.dumps(asdict(spec.diffusion_config())))}  # fmt: skip
-    cfg_path, state_path = run / "config.json", run / "state.pt"
     loss_csv, val_csv = run / "loss.csv", run / "val.csv"
 
     policy = build_policy(spec)
@@ -290,14 +316,17 @@ def distill(
     step, wall_prev, window = 0, 0.0, [0.0, 0]
     history: list[list[float]] = []
     resumed_from = None
-    if resume and state_path.exists():
-        stored = json.loads(cfg_path.read_text()) if cfg_path.exists() else None
+    folder.acquire()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if folder.prepare(resume):
+        stored = folder.read_config()
         if stored != config:
+            keys = sorted(set(stored) | set(config))
             raise ConfigMismatchError(
                 f"cannot resume {run}: its config.json differs from this command "
-                f"(datasets or hyperparameters changed); use another --run-dir"
+                f"({'; '.join(identity_diffs(stored, config, keys))}); use another --run-dir"
             )
-        st = load_checkpoint(state_path, STATE_FORMAT)
+        st = folder.load_checkpoint(STATE_FORMAT)
         policy.load_state_dict(st["model"])
         opt.load_state_dict(st["optim"])
         if ema is not None:
@@ -311,13 +340,15 @@ def distill(
         csv_truncate(val_csv, int(st["val_csv_bytes"]))
         resumed_from = step
     else:
-        if state_path.exists() and not resume:
-            raise RunDirError(f"{run} already holds a distill run; pass --resume or another --run-dir")
         for path, cols in ((loss_csv, LOSS_COLS), (val_csv, VAL_COLS)):
             path.write_text(",".join(cols) + "\n")
-        atomic_write_json(cfg_path, config)
+        folder.write_config(config)
 
-    def checkpoint() -> None:
+    def checkpoint(val: bool = True) -> None:
+        """Save state.pt; with `val`, first log the held-out losses (a timed checkpoint does not, so
+        val.csv holds the same rows whatever the machine's speed)."""
+        if not val:
+            return save_state()
         vr = val_loss(policy, pool, spec.seed)
         ve = None
         if ema is not None and pool.val_rows.numel():
@@ -332,7 +363,10 @@ def distill(
                             ve if ve is not None else float("nan")])  # fmt: skip
             with open(val_csv, "a") as f:
                 f.write(f"{step},{_f(vr)},{_f(ve)}\n")
-        atomic_torch_save(state_path, {
+        save_state()
+
+    def save_state() -> None:
+        folder.save_checkpoint({
             "format": STATE_FORMAT, "step": step, "model": policy.state_dict(),
             "ema": ema.shadow if ema is not None else {}, "optim": opt.state_dict(),
             "g_data": g_data.get_state(), "g_loss": g_loss.get_state(),
@@ -348,8 +382,9 @@ def distill(
                disable=not progress) if tqdm is not None else None  # fmt: skip
     policy.train()
     loss_f = float("nan")
-    with open(loss_csv, "a", buffering=1) as log:
-        while step < end:
+    saved_at, last_ckpt = step, time.monotonic()
+    with StopSignals() as stop, open(loss_csv, "a", buffering=1) as log:
+        while step < end and not stop.stop:
             lr = spec.lr_at(step)
             for group in opt.param_groups:
                 group["lr"] = lr
@@ -378,6 +413,13 @@ def distill(
                     bar.set_postfix(loss=f"{loss_f:.4f}")
             if step % spec.checkpoint_every == 0 or step == end:
                 checkpoint()
+            elif time.monotonic() - last_ckpt >= 60.0 * checkpoint_minutes:
+                checkpoint(val=False)
+            else:
+                continue
+            saved_at, last_ckpt = step, time.monotonic()
+        if stop.stop and saved_at != step:  # a signal: finish this step, then checkpoint
+            checkpoint()
     if bar is not None:
         bar.close()
     wall_total = wall_prev + time.perf_counter() - t0
@@ -386,6 +428,7 @@ def distill(
         "complete": step >= spec.steps, "resumed_from": resumed_from, "wall_s": wall_total,
         "train_rows": n_train, "val_rows": int(pool.val_rows.numel()),
         "datasets": [s["path"] for s in pool.sources],
+        "stopped_by_signal": stop.signum if step < spec.steps else None,
     }  # fmt: skip
     if step < spec.steps:
         return summary
@@ -432,7 +475,11 @@ def add_spec_args(p: Any) -> None:
     p.add_argument("--batch", type=int, default=DistillSpec.batch)
     p.add_argument("--lr", type=float, default=DistillSpec.lr)
     p.add_argument("--warmup", type=int, default=DistillSpec.warmup)
-    p.add_argument("--checkpoint-every", type=int, default=DistillSpec.checkpoint_every, help="steps between checkpoints")
+    p.add_argument("--checkpoint-every", dest="checkpoint_minutes", type=float, default=5.0,
+                   metavar="MINUTES", help="minutes of wall time between checkpoints (default 5)")
+    p.add_argument("--checkpoint-every-steps", dest="checkpoint_every", type=int,
+                   default=DistillSpec.checkpoint_every, metavar="N",
+                   help="also checkpoint (and log held-out losses) every N steps")
     p.add_argument("--val-fraction", type=float, default=DistillSpec.val_fraction, help="held-out episodes")
     p.add_argument("--hidden-dim", type=int, default=DistillSpec.hidden_dim,
                    help="denoiser MLP width (DiffusionConfig.hidden_dim)")
@@ -473,7 +520,9 @@ def spec_from_args(args: Any, steps: int, seed: int) -> DistillSpec:
 def spec_flags(args: Any) -> list[str]:
     """The `add_spec_args` flags of parsed `args`, as a command line records them (size flags if not default)."""
     flags = ["--batch", str(args.batch), "--lr", str(args.lr), "--warmup", str(args.warmup),
-             "--checkpoint-every", str(args.checkpoint_every), "--val-fraction", str(args.val_fraction)]  # fmt: skip
+             "--checkpoint-every", str(args.checkpoint_minutes),
+             "--checkpoint-every-steps", str(args.checkpoint_every),
+             "--val-fraction", str(args.val_fraction)]  # fmt: skip
     flags += ["--no-ema"] * args.no_ema + ["--mirror"] * args.mirror
     for flag, value, default in (("--hidden-dim", args.hidden_dim, DistillSpec.hidden_dim),
                                  ("--num-layers", args.num_layers, DistillSpec.num_layers)):
@@ -490,7 +539,14 @@ def cmd_distill(args: Any) -> int:
     if args.run_dir:
         command += ["--run-dir", str(args.run_dir)]
     result = distill(args.data, args.out, spec, run_dir=args.run_dir, resume=args.resume,
-                     progress=not args.no_progress, command=command, stop_after=args.stop_after)  # fmt: skip
+                     progress=not args.no_progress, command=command, stop_after=args.stop_after,
+                     checkpoint_minutes=args.checkpoint_minutes)  # fmt: skip
+    if result.get("stopped_by_signal"):  # checkpointed but unfinished: not a success for scripts
+        print(f"socnav-mj distill: stopped by signal {result['stopped_by_signal']} at step "
+              f"{result['step']}; checkpoint written. {resume_hint(command)}", file=sys.stderr)
+        if args.json:
+            print(json.dumps(result))
+        return 128 + int(result["stopped_by_signal"])
     if args.json:
         print(json.dumps(result))
     elif result["complete"]:
@@ -499,8 +555,8 @@ def cmd_distill(args: Any) -> int:
               f"val {result['val_loss_raw']} (raw) / {result['val_loss_ema']} (ema); "
               f"saved {result['weights']} weights ({result['bytes'] / 1e6:.2f} MB)")
     else:
-        print(f"stopped at step {result['step']}/{result['steps']}; continue with --resume "
-              f"(run dir {result['run_dir']})")
+        print(f"stopped at step {result['step']}/{result['steps']} (run dir {result['run_dir']}); "
+              f"{resume_hint(command)}")
     return 0
 
 

@@ -23,8 +23,10 @@ Training episode k of seed S uses case seed TRAIN_SEED_OFFSET + S * 1_000_000 + 
 (socnav_mj.eval.suites, with every other seed namespace), so runs are reproducible and never
 overlap the validation (0..99) or test (1000..1499) cases.
 
-Resume is exact: a checkpoint (every `checkpoint_every_s` of wall time, at the end, and on
-SIGTERM/SIGINT) holds the agent (networks, optimisers, its torch Generator), the replay buffer, the
+The run folder (`--out`, socnav_mj.pipeline.run_folder) is locked for the whole run and is only
+created once the env, config and agent are built. Resume is exact: a checkpoint (every
+`--checkpoint-every` minutes of wall time, at the end, and on SIGTERM/SIGINT, after which the
+command exits 128 + signal with the resume command on stderr) holds the agent (networks, optimisers, its torch Generator), the replay buffer, the
 loop's numpy/Python/torch RNG states, counters, the log byte offsets, and the actions of the
 episode in progress. Resuming resets the env with that episode's seed and replays those actions
 (the simulator is deterministic; the resulting observation is checked bit for bit), truncates the
@@ -41,10 +43,7 @@ import io
 import json
 import math
 import random
-import shutil
-import signal
 import sys
-import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -64,11 +63,8 @@ from socnav_mj.eval import TRAIN_SEED_OFFSET, evaluate, suite_seeds
 from socnav_mj.eval.suites import PRETRAIN_EVAL_GENERATOR_SEED, pretrain_episode_seed
 from socnav_mj.pipeline.common import (
     CheckpointError,
-    ConfigMismatchError,
     PipelineError,
-    RunDirError,
     atomic_torch_save,
-    atomic_write_json,
     capture_rng,
     csv_truncate,
     load_checkpoint,
@@ -76,6 +72,7 @@ from socnav_mj.pipeline.common import (
     package_versions,
     restore_rng,
 )
+from socnav_mj.pipeline.run_folder import RunFolder, StopSignals, check_identity, resume_hint
 
 CKPT_FORMAT = "socnav_mj.pretrain.checkpoint/1"
 EXPERT_FORMAT = "socnav_mj.expert/1"
@@ -83,6 +80,8 @@ EXPERT_FORMAT = "socnav_mj.expert/1"
 ALGOS: dict[str, tuple[type, type]] = {
     name: (METHODS[name].agent_cls(), METHODS[name].config_cls()) for name in method_names("expert")
 }
+#: what makes up a pretrain run folder's data (a fresh start into a folder holding any of it is refused)
+PRETRAIN_DATA = ("config.json", "progress.csv", "eval.csv", "tb", "expert.pt")
 #: the fields of config.json that must match to resume a run directory (`steps` may grow)
 IDENTITY_KEYS = ("algo", "task", "robot", "seed", "hparams", "eval_every", "eval_episodes")
 LOSS_KEYS: dict[str, tuple[str, ...]] = {
@@ -242,19 +241,7 @@ def identity(record: Mapping[str, Any]) -> dict[str, Any]:
 
 def check_same_run(stored: Mapping[str, Any], requested: Mapping[str, Any], source: str) -> None:
     """Raise ConfigMismatchError naming every identity field that differs."""
-    a, b = identity(stored), identity(requested)
-    diffs = []
-    for key in IDENTITY_KEYS:
-        if key == "hparams" and isinstance(a[key], dict) and isinstance(b[key], dict):
-            for hk in sorted(set(a[key]) | set(b[key])):
-                if a[key].get(hk) != b[key].get(hk):
-                    diffs.append(f"hparams.{hk}: run has {a[key].get(hk)!r}, "
-                                 f"requested {b[key].get(hk)!r}")  # fmt: skip
-        elif a[key] != b[key]:
-            diffs.append(f"{key}: run has {a[key]!r}, requested {b[key]!r}")
-    if diffs:
-        raise ConfigMismatchError(f"cannot resume: {source} differs from the request: "
-                                  + "; ".join(diffs))  # fmt: skip
+    check_identity(stored, requested, IDENTITY_KEYS, source)
 
 
 # ---------------------------------------------------------------- loop state
@@ -348,41 +335,8 @@ class Pretrainer:
         record = run_record(spec, self.cfg, command)
         self.ckpt_path = self.out / "checkpoint.pt"
         self.expert_path = self.out / "expert.pt"
-        cfg_path = self.out / "config.json"
-        self.out.mkdir(parents=True, exist_ok=True)
 
-        state: dict[str, Any] | None = None
-        if not resume:
-            if self.ckpt_path.exists() or cfg_path.exists():
-                raise RunDirError(
-                    f"{self.out} already holds a run; pass --resume to continue it "
-                    "or choose another --out"
-                )
-            stored = record
-        elif cfg_path.exists():
-            try:
-                stored = json.loads(cfg_path.read_text())
-            except json.JSONDecodeError as e:
-                raise RunDirError(f"{cfg_path} is not valid JSON ({e})") from e
-            check_same_run(stored, record, str(cfg_path))
-            if self.ckpt_path.exists():
-                state = load_checkpoint(self.ckpt_path, CKPT_FORMAT)
-                check_same_run(state["run"], record, str(self.ckpt_path))
-            stored = dict(stored, steps=spec.steps)
-            stored.setdefault("resumes", []).append({
-                "command": list(command) if command is not None else None,
-                "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                "from_env_steps": int(state["loop"]["env_steps"]) if state else 0,
-                "versions": package_versions(),
-            })  # fmt: skip
-        elif self.ckpt_path.exists():
-            raise RunDirError(f"{self.out} has a checkpoint but no config.json; cannot verify it")
-        else:  # --resume on an empty/new directory: a fresh start (convenient for scripts)
-            stored = record
-        self.record = stored
-        atomic_write_json(cfg_path, stored)
-
-        # ---- build
+        # ---- build (everything is validated before the run folder is created or touched)
         self.seed = spec.seed
         random.seed(spec.seed)
         torch.manual_seed(spec.seed)
@@ -398,23 +352,52 @@ class Pretrainer:
         self.cols = progress_cols(spec.algo)
         self.progress_path, self.eval_path = self.out / "progress.csv", self.out / "eval.csv"
 
-        if state is None:
-            self.st = LoopState()
-            shutil.rmtree(self.out / "tb", ignore_errors=True)  # events of a run never checkpointed
-            self.obs, _ = self.env.reset(seed=train_episode_seed(self.seed, 0))
-            fresh, purge = True, None
-            self.resumed_from = None
-        else:
-            self._restore(state)
-            fresh, purge = False, self.st.env_steps + 1
-            self.resumed_from = self.st.env_steps
-        self.pf, self.pw = _open_csv(self.progress_path, self.cols, fresh)
-        self.ef, self.ew = _open_csv(self.eval_path, EVAL_COLS, fresh)
-        from torch.utils.tensorboard import SummaryWriter
+        # ---- the run folder: locked until run() ends; refused before anything is written
+        self.folder = RunFolder(self.out, data_names=PRETRAIN_DATA).acquire()
+        try:
+            state = self._open_folder(record, resume, command)
+            if state is None:
+                self.st = LoopState()
+                self.obs, _ = self.env.reset(seed=train_episode_seed(self.seed, 0))
+                fresh, purge = True, None
+                self.resumed_from = None
+            else:
+                self._restore(state)
+                fresh, purge = False, self.st.env_steps + 1
+                self.resumed_from = self.st.env_steps
+            self.pf, self.pw = _open_csv(self.progress_path, self.cols, fresh)
+            self.ef, self.ew = _open_csv(self.eval_path, EVAL_COLS, fresh)
+            from torch.utils.tensorboard import SummaryWriter
 
-        self.tb = SummaryWriter(str(self.out / "tb"), purge_step=purge)
+            self.tb = SummaryWriter(str(self.out / "tb"), purge_step=purge)
+        except BaseException:
+            self.folder.release()
+            self.env.close()
+            raise
         self.last_eval: dict[str, Any] | None = state.get("last_eval") if state else None
         self._stop_signal: int | None = None
+
+    def _open_folder(self, record: dict[str, Any], resume: bool,
+                     command: Sequence[str] | None) -> dict[str, Any] | None:
+        """Check the locked folder against the request, write config.json; the checkpoint or None."""
+        state: dict[str, Any] | None = None
+        if self.folder.prepare(resume):
+            stored = self.folder.read_config()
+            check_same_run(stored, record, str(self.folder.config_path))
+            state = load_checkpoint(self.ckpt_path, CKPT_FORMAT)
+            check_same_run(state["run"], record, str(self.ckpt_path))
+            stored = dict(stored, steps=self.spec.steps)
+            stored.setdefault("resumes", []).append({
+                "command": list(command) if command is not None else None,
+                "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                "from_env_steps": int(state["loop"]["env_steps"]),
+                "versions": package_versions(),
+            })  # fmt: skip
+        else:
+            stored = record
+        self.record = stored
+        self.folder.write_config(stored)
+        return state
 
     # ---- checkpoint / restore
 
@@ -463,7 +446,7 @@ class Pretrainer:
             "complete": complete,
             "saved": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         }
-        atomic_torch_save(self.ckpt_path, state)
+        self.folder.save_checkpoint(state)
         self.save_expert()
 
     def save_expert(self) -> int:
@@ -540,15 +523,10 @@ class Pretrainer:
 
     # ---- main loop
 
-    def _on_signal(self, signum: int, _frame: Any) -> None:
-        self._stop_signal = signum
-
     def run(self) -> dict[str, Any]:
+        """Train to `spec.steps`; SIGTERM/SIGINT end it after the current step, checkpointed."""
         spec, cfg, st = self.spec, self.cfg, self.st
-        handlers = {}
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGTERM, signal.SIGINT):
-                handlers[sig] = signal.signal(sig, self._on_signal)
+        stop = StopSignals().__enter__()
         from tqdm.auto import tqdm
 
         bar = tqdm(total=spec.steps, initial=min(st.env_steps, spec.steps), file=sys.stderr,
@@ -560,7 +538,7 @@ class Pretrainer:
         last_ckpt = time.monotonic()
         t_prev = time.perf_counter()
         try:
-            while st.env_steps < spec.steps and self._stop_signal is None:
+            while st.env_steps < spec.steps and not stop.stop:
                 if st.env_steps < cfg.learning_starts:
                     if self.warmup is None:
                         action = self.rng.uniform(-1.0, 1.0, 2).astype(np.float32)
@@ -616,11 +594,12 @@ class Pretrainer:
             self.pf.close()
             self.ef.close()
             self.env.close()
-            for sig, h in handlers.items():
-                signal.signal(sig, h)
+            stop.__exit__()
+            self.folder.release()
+        self._stop_signal = stop.signum if not complete else None
         if self._stop_signal is not None:
             self.log(f"stopped by signal {self._stop_signal} at env step {st.env_steps}; "
-                     "checkpoint written, continue with --resume")  # fmt: skip
+                     "checkpoint written")  # fmt: skip
         return self.summary(complete)
 
     def summary(self, complete: bool) -> dict[str, Any]:
@@ -717,8 +696,6 @@ def load_expert(path: str | Path, seed: int = 0, device: str = "cpu") -> ExpertP
 
 def register(sub: Any) -> None:
     """Add `socnav-mj pretrain` to the CLI's subparsers (see cli.PIPELINE_COMMANDS)."""
-    import argparse
-
     pt = sub.add_parser("pretrain", help="train a SAC or QSM expert (checkpointed, resumable)")
     pt.add_argument("--algo", required=True, choices=sorted(ALGOS))
     pt.add_argument("--task", default="Square30")
@@ -727,11 +704,12 @@ def register(sub: Any) -> None:
     pt.add_argument("--steps", type=positive_int, required=True, help="total env steps of the run")
     pt.add_argument("--out", required=True, help="run directory")
     pt.add_argument("--resume", action="store_true",
-                    help="continue the run in --out (a fresh start if it holds none)")
+                    help="continue the run in --out (refused if it holds no checkpoint)")
     pt.add_argument("--eval-every", type=nonneg_int, default=5000,
                     help="env steps between validation evaluations (0: only at the end)")
     pt.add_argument("--eval-episodes", type=nonneg_int, default=50, help="first E validation seeds")
-    pt.add_argument("--checkpoint-every", type=positive_float, default=300.0, help=argparse.SUPPRESS)
+    pt.add_argument("--checkpoint-every", type=positive_float, default=5.0, metavar="MINUTES",
+                    help="minutes of wall time between checkpoints (default 5)")
     pt.add_argument("--set", "--override", dest="set", action="append", default=[],
                     metavar="KEY=VALUE",
                     help="override a baselines/<algo>.toml hyperparameter with a TOML value, e.g. "
@@ -748,7 +726,7 @@ def cmd_pretrain(args: Any) -> int:
     spec = RunSpec(
         algo=args.algo, task=args.task, robot=args.robot, seed=args.seed, steps=args.steps,
         eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-        checkpoint_every_s=args.checkpoint_every,
+        checkpoint_every_s=60.0 * args.checkpoint_every,
         overrides=parse_overrides(args.algo, args.set), preset=args.preset,
     )  # fmt: skip
     command = ["socnav-mj", "pretrain", "--algo", args.algo, "--task", args.task,
@@ -771,5 +749,6 @@ def cmd_pretrain(args: Any) -> int:
               f"{result['wall_s']:.0f} s; val success "
               f"{'-' if succ is None else f'{succ:.3f}'} -> {args.out}")
     if result.get("stopped_by_signal"):  # checkpointed but unfinished: not a success for scripts
+        print(f"socnav-mj pretrain: {resume_hint(command)}", file=sys.stderr)
         return 128 + int(result["stopped_by_signal"])
     return 0

@@ -1,0 +1,250 @@
+"""Run folders keep data safe: one writer per folder, no resume without a checkpoint, nothing written
+before the arguments are validated, orphaned temporary files cleaned, SIGTERM/SIGINT end a run with a
+checkpoint and a resume hint, and `adapt --no-base-reference` finishes with a summary.
+
+Tiny runs (a toy base, a few episodes or steps) keep the file to about a minute.
+"""
+
+from __future__ import annotations
+
+import csv
+import fcntl
+import os
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from socnav_mj.cli import main
+from socnav_mj.diffusion import DiffusionConfig, DiffusionPolicy
+from socnav_mj.nets import GraphEncoder
+from socnav_mj.pipeline import adapt as adapt_mod
+from socnav_mj.pipeline.adapt import AdaptSettings, adapt_seed
+from socnav_mj.pipeline.common import PipelineError, RunDirError, load_checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = {"learning_starts": 30, "batch_size": 16, "hidden": [16, 16], "embed_dim": 8}
+TINY_SAC = ["learning_starts=50", "batch_size=16", "embed_dim=8", "hidden=[16,16]"]
+TIMING = {"env_s", "act_s", "update_s", "wall_s"}
+ENV = dict(os.environ, OMP_NUM_THREADS="1")
+
+
+def tiny_base(path: Path | None = None) -> DiffusionPolicy:
+    torch.manual_seed(0)
+    enc = {"robot_dim": 5, "ped_dim": 4, "embed_dim": 8, "heads": 2, "num_layers": 1}
+    base = DiffusionPolicy(GraphEncoder(**enc), 16, DiffusionConfig(hidden_dim=32), encoder_config=enc)
+    if path is not None:
+        base.save(path)
+    return base
+
+
+def settings(episodes: int = 4, **kw: object) -> AdaptSettings:
+    return AdaptSettings(task="Corridor5KeepRight", robot="holonomic", episodes=episodes,
+                         overrides=dict(TINY), traj_window=2, **kw)  # fmt: skip
+
+
+def adapt_args(base: Path, out: Path, episodes: int = 4, *extra: str) -> list[str]:
+    args = ["adapt", "--task", "Corridor5KeepRight", "--robot", "holonomic", "--base", str(base),
+            "--episodes", str(episodes), "--seeds", "0", "--out", str(out), "--window", "2",
+            "--no-progress", *extra]  # fmt: skip
+    return args + [a for k, v in TINY.items() for a in ("--set", f"{k}={v}".replace(" ", ""))]
+
+
+def pretrain_args(out: Path, robot: str = "holonomic", *extra: str) -> list[str]:
+    return ["pretrain", "--algo", "sac", "--robot", robot, "--steps", "60", "--out", str(out),
+            "--eval-episodes", "0", "--no-progress", *[x for o in TINY_SAC for x in ("--override", o)],
+            *extra]  # fmt: skip
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    """Every file under `folder` (except the lock) by relative path, with its bytes."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and p.name != "lock"}  # fmt: skip
+
+
+def tensors(tree: object, prefix: str = "") -> dict[str, torch.Tensor]:
+    """Every tensor of a nested state dict, by path."""
+    if isinstance(tree, torch.Tensor):
+        return {prefix: tree}
+    if isinstance(tree, dict):
+        return {k: v for key, sub in tree.items() for k, v in tensors(sub, f"{prefix}/{key}").items()}
+    if isinstance(tree, list | tuple):
+        return {k: v for i, sub in enumerate(tree) for k, v in tensors(sub, f"{prefix}/{i}").items()}
+    return {}
+
+
+def rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def base_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("base") / "base.pt"
+    tiny_base(path)
+    return path
+
+
+# ------------------------------------------------------------------------- 1. one writer per folder
+def test_a_second_writer_is_refused_naming_the_lock_and_its_holder(tmp_path: Path, base_file: Path,
+                                                                   capsys) -> None:  # fmt: skip
+    out = tmp_path / "run"
+    out.mkdir()
+    with open(out / "lock", "w") as held:  # another process would hold it exactly like this
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        held.write(f"{os.getpid()}\n")
+        held.flush()
+        assert main(adapt_args(base_file, out, 2)) == 2
+        err = capsys.readouterr().err
+        assert str(out / "lock") in err and f"pid {os.getpid()}" in err, err
+        assert main(pretrain_args(out)) == 2
+        err = capsys.readouterr().err
+        assert str(out / "lock") in err and f"pid {os.getpid()}" in err, err
+    assert sorted(p.name for p in out.iterdir()) == ["lock"]  # neither wrote anything
+
+
+def test_run_folder_lock_in_process(tmp_path: Path) -> None:
+    from socnav_mj.pipeline.run_folder import RunFolder, RunFolderLocked
+
+    with RunFolder(tmp_path / "r"):
+        with pytest.raises(RunFolderLocked, match=rf"pid {os.getpid()}.*lock"):
+            RunFolder(tmp_path / "r").acquire()
+        # the seed folder of an adapt run is locked for the whole seed too
+        with pytest.raises(RunFolderLocked, match="lock"):
+            adapt_seed(settings(), 0, tmp_path / "r", progress=False, base=tiny_base())
+    with RunFolder(tmp_path / "r"):  # released: the next writer gets it
+        pass
+
+
+# --------------------------------------------------------------- 2. no resume without a checkpoint
+def test_resume_without_a_checkpoint_is_refused_and_leaves_the_logs(tmp_path: Path) -> None:
+    d = tmp_path / "seed_0"
+    s = settings(checkpoint_minutes=60.0)  # killed after episode 1, before its first checkpoint
+    with pytest.raises(adapt_mod._SimulatedCrash):
+        adapt_seed(s, 0, d, progress=False, base=tiny_base(), crash_after=1)
+    assert not (d / "checkpoint.pt").exists() and len(rows(d / "episodes.csv")) == 1
+    before = snapshot(d)
+    with pytest.raises(RunDirError, match="no checkpoint"):
+        adapt_seed(s, 0, d, resume=True, progress=False, base=tiny_base())
+    with pytest.raises(RunDirError, match="already holds"):  # nor is a fresh start allowed over it
+        adapt_seed(s, 0, d, progress=False, base=tiny_base())
+    assert snapshot(d) == before
+
+
+def test_pretrain_and_distill_resume_without_a_checkpoint_are_refused(tmp_path: Path) -> None:
+    run = tmp_path / "pt"
+    assert main(pretrain_args(run)) == 0
+    (run / "checkpoint.pt").unlink()  # a run killed before its first checkpoint looks like this
+    before = snapshot(run)
+    assert (run / "tb").is_dir() and any(k.startswith("tb/") for k in before)
+    assert main([*pretrain_args(run), "--resume"]) == 2
+    assert snapshot(run) == before  # logs and TensorBoard events untouched
+    assert main(pretrain_args(tmp_path / "fresh", "holonomic", "--resume")) == 2  # nothing to resume
+
+    from socnav_mj.pipeline.collect import CollectSpec, _env_factory, collect, resolve_expert
+    from socnav_mj.pipeline.distill import DistillSpec, distill
+
+    spec = CollectSpec(task="Circle15", robot="holonomic", num_pedestrians=5, episodes=6, num_envs=2,
+                       shard_size=3)  # fmt: skip
+    env = _env_factory(spec)()
+    data = tmp_path / "d.npz"
+    collect([resolve_expert("ref:orca", env)], data, spec, progress=False)
+    env.close()
+    dspec = DistillSpec(steps=6, batch=8, checkpoint_every=3, log_every=1, embed_dim=8, hidden_dim=16)
+    distill([data], tmp_path / "b.pt", dspec, run_dir=tmp_path / "dr", progress=False, stop_after=3)
+    (tmp_path / "dr" / "state.pt").unlink()
+    before = snapshot(tmp_path / "dr")
+    with pytest.raises(PipelineError, match="no checkpoint"):
+        distill([data], tmp_path / "b.pt", dspec, run_dir=tmp_path / "dr", progress=False, resume=True)
+    assert snapshot(tmp_path / "dr") == before
+
+
+# ---------------------------------------------------------- 3. SIGTERM / SIGINT: checkpoint + hint
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_checkpoints_prints_the_resume_command_and_resumes_exactly(
+    sig: signal.Signals, tmp_path: Path, base_file: Path
+) -> None:
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "socnav_mj.cli", *adapt_args(base_file, out, 5)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    log = out / "seed_0" / "episodes.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if log.exists() and len(log.read_text().splitlines()) >= 2:  # the first episode row
+            break
+        time.sleep(0.02)
+    assert proc.poll() is None, f"run ended before the signal: {proc.communicate()[1][-2000:]}"
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + int(sig), err[-2000:]
+    state = load_checkpoint(out / "seed_0" / "checkpoint.pt", adapt_mod.CHECKPOINT_FORMAT)
+    stopped_at = int(state["episode"])
+    assert 1 <= stopped_at < 5 and len(rows(log)) == stopped_at  # the episode in progress finished
+    hint = [line for line in err.splitlines() if "--resume" in line]
+    assert len(hint) == 1, err[-2000:]
+    resume = shlex.split(hint[0].split(": ", 2)[-1])
+    assert resume[:2] == ["socnav-mj", "adapt"] and resume[-1] == "--resume"
+    done = subprocess.run([sys.executable, "-m", "socnav_mj.cli", *resume[1:]], cwd=ROOT, env=ENV,
+                          capture_output=True, text=True, timeout=180)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert [r["episode"] for r in rows(log)] == [str(i) for i in range(5)]  # no row twice
+    ref = tmp_path / "ref" / "seed_0"
+    adapt_seed(settings(5), 0, ref, progress=False, base=tiny_base())
+    a = load_checkpoint(ref / "checkpoint.pt", adapt_mod.CHECKPOINT_FORMAT)
+    b = load_checkpoint(out / "seed_0" / "checkpoint.pt", adapt_mod.CHECKPOINT_FORMAT)
+    ta, tb = tensors(a["agent"]), tensors(b["agent"])
+    assert ta.keys() == tb.keys() and len(ta) > 10
+    for name, tensor in ta.items():
+        assert torch.equal(tensor, tb[name]), name  # the same final parameters and optimiser state
+    assert rows(ref / "episodes.csv") == rows(log)
+
+
+# -------------------------------------------------------------- 4. validate before the first write
+def test_pretrain_with_a_bad_robot_writes_nothing_and_the_corrected_rerun_works(tmp_path: Path,
+                                                                                capsys) -> None:  # fmt: skip
+    out = tmp_path / "run"
+    assert main(pretrain_args(out, "tank")) == 2
+    assert "tank" in capsys.readouterr().err
+    assert not out.exists()
+    assert main(pretrain_args(out)) == 0
+    assert (out / "checkpoint.pt").is_file() and (out / "expert.pt").is_file()
+
+
+def test_adapt_with_a_bad_robot_writes_nothing(tmp_path: Path, base_file: Path) -> None:
+    out = tmp_path / "run"
+    args = adapt_args(base_file, out, 2)
+    args[args.index("holonomic")] = "tank"
+    assert main(args) == 2 and not out.exists()
+
+
+# ------------------------------------------------------------------ 5. orphaned temporaries cleaned
+def test_orphaned_temporary_files_are_removed_when_the_folder_is_opened(tmp_path: Path) -> None:
+    d = tmp_path / "seed_0"
+    adapt_seed(settings(2), 0, d, progress=False, base=tiny_base())
+    orphans = [d / ".checkpoint.pt.k1ll3d.tmp", d / "traj" / ".adapted_00001.npz.x9y8z7.tmp"]
+    for p in orphans:
+        p.write_bytes(b"half a checkpoint")
+    keep = d / "notes.tmp"  # not one of ours (no leading dot): left alone
+    keep.write_text("mine")
+    adapt_seed(settings(3), 0, d, resume=True, progress=False, base=tiny_base())
+    assert not any(p.exists() for p in orphans) and keep.read_text() == "mine"
+    assert [r["episode"] for r in rows(d / "episodes.csv")] == ["0", "1", "2"]
+
+
+# ------------------------------------------------------------------ 6. no base reference
+def test_adapt_without_base_reference_ends_with_a_summary(tmp_path: Path, base_file: Path,
+                                                          capsys) -> None:  # fmt: skip
+    out = tmp_path / "run"
+    assert main(adapt_args(base_file, out, 2, "--no-base-reference")) == 0
+    text = capsys.readouterr().out
+    assert "final window (episodes 1..2)" in text and "success_rate" in text, text
+    assert "diff" not in text and "check " not in text  # no base: no differences, no targets
+    assert not (out / "seed_0" / "base_episodes.csv").exists() or not rows(
+        out / "seed_0" / "base_episodes.csv")
+    assert (out / "adapt_summary.json").is_file()

@@ -52,7 +52,8 @@ def main(argv: list[str] | None = None) -> int:
                        gat_layers=args.gat_layers, hidden_dim=args.hidden, num_layers=args.layers)
     train_info = None
     if args.base is None:
-        train_info = distill(args.data, base_path, spec, run_dir=args.out / "distill", resume=True,
+        resume = (args.out / "distill" / "state.pt").is_file()  # --resume needs a checkpoint
+        train_info = distill(args.data, base_path, spec, run_dir=args.out / "distill", resume=resume,
                              progress=sys.stderr.isatty())
     base = load_base_policy(base_path, seed=0)
     pool = load_pool(args.data, spec.val_fraction, spec.seed)

@@ -8,8 +8,10 @@
 #   bash experiments/dsrl_conventions.sh status     # how far every run got
 #   bash experiments/dsrl_conventions.sh analyse    # (re)write results/dsrl from whatever is logged
 #
-# Every run is `socnav-mj adapt ... --resume` (checkpoints every 5 min, exact resume), so rerunning the
-# script continues interrupted runs; raising EPISODES extends finished ones. Runs go to runs/dsrl/<task>/
+# A run with a checkpoint is continued with `socnav-mj adapt ... --resume` (checkpoints every 5 min,
+# exact resume), so rerunning the script continues interrupted runs; raising EPISODES extends finished
+# ones. A seed folder with logs but no checkpoint (killed in its first minutes) is refused, not
+# overwritten: delete it to start that seed again. Runs go to runs/dsrl/<task>/
 # (gitignored); each seed is its own process (OMP_NUM_THREADS=1), at most JOBS at a time.
 #
 # Budget (benchmarks/results/dsrl.json, this 2-core machine, shared): a learning-phase Corridor5 episode
@@ -44,8 +46,10 @@ if [[ "${1:-}" == "analyse" ]]; then analyse; exit 0; fi
 mkdir -p "$ROOT"
 job() {  # task seed
   mkdir -p "$ROOT/$1"
+  local resume=()
+  [[ -f "$ROOT/$1/seed_$2/checkpoint.pt" ]] && resume=(--resume)
   OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 "$PY" -m socnav_mj.pipeline.adapt --task "$1" --method dsrl \
-    --base "$BASE" --robot mecanum --episodes "$EPISODES" --seeds "$2" --out "$ROOT/$1" --resume \
+    --base "$BASE" --robot mecanum --episodes "$EPISODES" --seeds "$2" --out "$ROOT/$1" "${resume[@]}" \
     --window "$WINDOW" --traj-window "$WINDOW" --no-progress --json $EXTRA >> "$ROOT/$1/seed_$2.log" 2>&1
 }
 export -f job

@@ -50,10 +50,11 @@ if [[ "${1:-}" == "stop" ]]; then  # the driver leads its own process group (set
 fi
 
 job() {  # one run: train (or resume) to STEPS, then the test-seed evaluation of its expert
-  local algo=$1 seed=$2 dir="$ROOT/${1}_s${2}"
+  local algo=$1 seed=$2 dir="$ROOT/${1}_s${2}" resume=()
+  [[ -f "$dir/checkpoint.pt" ]] && resume=(--resume)  # --resume needs a checkpoint to continue
   export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
   .venv/bin/socnav-mj pretrain --algo "$algo" --task Square30 --robot holonomic --seed "$seed" \
-    --steps "$STEPS" --out "$dir" --resume --eval-every "$EVAL_EVERY" \
+    --steps "$STEPS" --out "$dir" "${resume[@]}" --eval-every "$EVAL_EVERY" \
     --eval-episodes "$EVAL_EPISODES" --json $EXTRA \
     >> "$dir.log" 2>&1 &&
   .venv/bin/python experiments/plot_experts.py --eval-run "$dir" >> "$dir.log" 2>&1

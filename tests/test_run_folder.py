@@ -94,18 +94,36 @@ def base_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_a_second_writer_is_refused_naming_the_lock_and_its_holder(tmp_path: Path, base_file: Path,
                                                                    capsys) -> None:  # fmt: skip
     out = tmp_path / "run"
-    out.mkdir()
-    with open(out / "lock", "w") as held:  # another process would hold it exactly like this
-        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        held.write(f"{os.getpid()}\n")
-        held.flush()
-        assert main(adapt_args(base_file, out, 2)) == 2
+    (out / "seed_0").mkdir(parents=True)
+    # another process holding the locks would hold them exactly like this
+    with open(out / "seed_0" / "lock", "w") as seed_lock, open(out / "lock", "w") as held:
+        for f in (seed_lock, held):
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            f.write(f"{os.getpid()}\n")
+            f.flush()
+        assert main(adapt_args(base_file, out, 2)) == 2  # an adapt run of the same seed
         err = capsys.readouterr().err
-        assert str(out / "lock") in err and f"pid {os.getpid()}" in err, err
+        assert str(out / "seed_0" / "lock") in err and f"pid {os.getpid()}" in err, err
         assert main(pretrain_args(out)) == 2
         err = capsys.readouterr().err
         assert str(out / "lock") in err and f"pid {os.getpid()}" in err, err
-    assert sorted(p.name for p in out.iterdir()) == ["lock"]  # neither wrote anything
+    # neither wrote anything
+    assert sorted(str(p.relative_to(out)) for p in out.rglob("*")) == ["lock", "seed_0", "seed_0/lock"]
+
+
+def test_a_second_collect_into_the_same_dataset_is_refused(tmp_path: Path, capsys) -> None:
+    data = tmp_path / "d.npz"
+    parts = tmp_path / "d.npz.parts"
+    parts.mkdir()
+    with open(parts / "lock", "w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        held.write(f"{os.getpid()}\n")
+        held.flush()
+        assert main(["collect", "--expert", "ref:orca", "--task", "Circle15", "--num-pedestrians", "5",
+                     "--episodes", "2", "--out", str(data), "--no-progress"]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert str(parts / "lock") in err and f"pid {os.getpid()}" in err, err
+    assert sorted(p.name for p in parts.iterdir()) == ["lock"] and not data.exists()
 
 
 def test_run_folder_lock_in_process(tmp_path: Path) -> None:

@@ -577,10 +577,13 @@ def adapt(
 ) -> dict[str, Any]:
     """Run (or resume) every seed into `out/seed_<s>/`, then summarise with the paper's protocol.
 
-    `out` is the run folder, locked for the whole call; each `seed_<s>/` is a run folder too. With
-    `resume`, seeds that hold a checkpoint continue and seeds not started yet start (a multi-seed
-    run killed during seed 0 resumes), but at least one seed must hold a checkpoint. SIGTERM/SIGINT
-    stop after the current episode: the result then has `stopped_by_signal` and no analysis.
+    Each `seed_<s>/` is a run folder, locked while its seed trains: a second writer of that seed is
+    refused at once, while other seeds of the same `out` may run in parallel processes (as
+    experiments/dsrl_conventions.sh does); `out` itself is locked only while the summary is written.
+    With `resume`, seeds that hold a checkpoint continue and seeds not started yet start (a
+    multi-seed run killed during seed 0 resumes), but at least one seed must hold a checkpoint.
+    SIGTERM/SIGINT stop after the current episode: the result then has `stopped_by_signal` and no
+    analysis.
     """
     from socnav_mj.eval.protocol import analyse_run
 
@@ -590,24 +593,23 @@ def adapt(
     if base is None:
         base = load_base(settings.base)  # once for all seeds (fails before any work if missing)
     runs: list[dict[str, Any]] = []
-    with RunFolder(out, data_names=("adapt_summary.json",)) as folder, \
-            StopSignals() as stop:
-        seed_folders = {s: RunFolder(out / f"seed_{s}", data_names=SEED_DATA) for s in seeds}
-        if resume and not any(f.has_checkpoint for f in seed_folders.values()):
-            raise RunDirError(f"cannot --resume {out}: no seed_<s>/checkpoint.pt to resume from "
-                              f"(seeds {list(seeds)}); start without --resume into an empty --out")
+    seed_folders = {s: RunFolder(out / f"seed_{s}", data_names=SEED_DATA) for s in seeds}
+    if resume and not any(f.has_checkpoint for f in seed_folders.values()):
+        raise RunDirError(f"cannot --resume {out}: no seed_<s>/checkpoint.pt to resume from "
+                          f"(seeds {list(seeds)}); start without --resume into an empty --out")
+    with StopSignals() as stop:
         for s, sf in seed_folders.items():
             runs.append(adapt_seed(settings, s, sf.path, resume=resume and bool(sf.existing_data()),
                                    progress=progress, base=base, stop=stop))
             if stop.stop:
                 break
-        result: dict[str, Any] = {"task": settings.task, "method": settings.method, "out": str(out),
-                                  "runs": runs}
-        if stop.stop:
-            return result | {"stopped_by_signal": stop.signum}
-        analysis = analyse_run(out, window=min(window, settings.episodes), task=settings.task)
-        result |= {"window": analysis["window"], "final": analysis["final"],
-                   "checks": analysis["checks"]}
+    result: dict[str, Any] = {"task": settings.task, "method": settings.method, "out": str(out),
+                              "runs": runs}
+    if stop.stop:
+        return result | {"stopped_by_signal": stop.signum}
+    analysis = analyse_run(out, window=min(window, settings.episodes), task=settings.task)
+    result |= {"window": analysis["window"], "final": analysis["final"], "checks": analysis["checks"]}
+    with RunFolder(out).acquire(blocking=True) as folder:  # seeds of parallel processes share it
         atomic_write_json(folder.path / "adapt_summary.json", result)
     return result
 

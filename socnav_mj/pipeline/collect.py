@@ -57,6 +57,7 @@ from socnav_mj.pipeline.common import (
     atomic_write_json,
     package_versions,
 )
+from socnav_mj.pipeline.run_folder import LOCK_NAME, RunFolder, StopSignals, resume_hint
 
 try:
     from tqdm.auto import tqdm
@@ -380,8 +381,33 @@ def collect(
     """Collect `spec.episodes` episodes per expert into `out` (.npz); returns the summary dict.
 
     An existing `out` made with the same experts and spec is reported, not rebuilt; a different one is an
-    error unless `force`. Finished shards in `<out>.parts/` are reused when `resume` (default).
+    error unless `force`. Finished shards in `<out>.parts/` are reused when `resume` (default). The parts
+    folder is a run folder (socnav_mj.pipeline.run_folder), locked while this call writes it, so a
+    second collect into the same `out` is refused at once. SIGTERM/SIGINT stop after the shard in
+    progress is written (the summary then has `stopped_by_signal` and no dataset is merged yet).
     """
+    out = Path(out)
+    folder = RunFolder(out.with_name(out.name + ".parts"), checkpoint="manifest.json", data_names=())
+    try:
+        return _collect(experts, out, spec, folder, progress=progress, resume=resume, force=force,
+                        keep_parts=keep_parts, command=command)
+    finally:
+        folder.release()
+
+
+def _collect(
+    experts: Sequence[Expert],
+    out: Path,
+    spec: CollectSpec,
+    folder: RunFolder,
+    *,
+    progress: bool,
+    resume: bool,
+    force: bool,
+    keep_parts: bool,
+    command: Sequence[str] | None,
+) -> dict[str, Any]:
+    """`collect` with an unlocked parts `folder`, which it locks once the arguments are validated."""
     if not experts:
         raise ValueError("collect needs at least one expert")
     out = Path(out)
@@ -400,23 +426,23 @@ def collect(
             summary["already_complete"] = True
             return summary
         raise PipelineError(f"{out} exists with other experts/settings; use --force or another --out")
-    parts = out.with_name(out.name + ".parts")
-    man_path = parts / "manifest.json"
-    if parts.exists():
+    make_env = _env_factory(spec)
+    probe = make_env()  # a bad task or robot fails here, before the parts folder is created
+    n_slots = int(probe.observation_space["mask"].shape[0])
+    probe.close()
+    parts = folder.acquire().path
+    man_path = folder.checkpoint_path
+    held = [p for p in parts.iterdir() if p.name != LOCK_NAME]
+    if held:
         stored = json.loads(man_path.read_text()) if man_path.exists() else None
         if not resume or stored != json.loads(json.dumps(manifest)):
             if not force:
                 raise PipelineError(
                     f"{parts} holds shards of a different or unrequested collect; delete it or pass --force"
                 )
-            shutil.rmtree(parts)
-    parts.mkdir(exist_ok=True)
+            for p in held:  # not rmtree(parts): the lock file we hold must stay
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
     atomic_write_json(man_path, manifest)
-
-    make_env = _env_factory(spec)
-    probe = make_env()
-    n_slots = int(probe.observation_space["mask"].shape[0])
-    probe.close()
     seeds = [collect_seed(spec.seed, i) for i in range(spec.episodes)]
     n_shards = -(-spec.episodes // spec.shard_size)
     total = len(experts) * spec.episodes
@@ -427,9 +453,14 @@ def collect(
     shard_files: list[tuple[Path, dict[str, Any]]] = []
     rng_kind = None
     envs: list[Any] = []
+    stop = StopSignals().__enter__()  # a signal ends the run once the shard in progress is written
     try:
         for j, expert in enumerate(experts):
+            if stop.stop:
+                break
             for k in range(n_shards):
+                if stop.stop:
+                    break
                 path = parts / f"e{j:02d}_s{k:05d}.npz"
                 info_path = path.with_suffix(".json")
                 if path.exists() and info_path.exists():  # finished by an earlier (killed) run
@@ -463,11 +494,15 @@ def collect(
                     kept = sum(i["kept"] for _, i in shard_files)
                     bar.set_postfix(kept=kept)
     finally:
+        stop.__exit__()
         for env in envs:
             env.close()
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - t0
+    if len(shard_files) < len(experts) * n_shards:  # stopped by a signal: the shards are the checkpoint
+        return {"out": str(out), "parts": str(parts), "stopped_by_signal": stop.signum,
+                "shards_done": len(shard_files), "shards": len(experts) * n_shards}
 
     per_expert = []
     for j, expert in enumerate(experts):
@@ -714,6 +749,13 @@ def cmd_collect(args: Any) -> int:
         command += ["--num-pedestrians", str(args.num_pedestrians)]
     result = collect(experts, args.out, spec, progress=not args.no_progress, force=args.force,
                      command=command)  # fmt: skip
+    if result.get("stopped_by_signal"):  # shards written are kept: rerunning continues from them
+        print(f"socnav-mj collect: stopped by signal {result['stopped_by_signal']} after "
+              f"{result['shards_done']}/{result['shards']} shards. {resume_hint(command, None)}",
+              file=sys.stderr)
+        if args.json:
+            print(json.dumps(result))
+        return 128 + int(result["stopped_by_signal"])
     if args.json:
         print(json.dumps(result))
     else:

@@ -80,11 +80,12 @@ def check_identity(stored: Mapping[str, Any], requested: Mapping[str, Any], keys
                                   + "; ".join(diffs))
 
 
-def resume_hint(command: Sequence[str]) -> str:
-    """The one-line hint printed when a run stops early: the exact command, with `--resume`."""
+def resume_hint(command: Sequence[str], flag: str | None = "--resume") -> str:
+    """The one-line hint printed when a run stops early: the exact command, with `flag` (collect
+    resumes from its shards without one: `flag=None`)."""
     cmd = list(command)
-    if "--resume" not in cmd:
-        cmd.append("--resume")
+    if flag is not None and flag not in cmd:
+        cmd.append(flag)
     return f"to continue this run: {shlex.join(cmd)}"
 
 
@@ -176,8 +177,12 @@ class RunFolder:
     def locked(self) -> bool:
         return self._lock_fd is not None
 
-    def acquire(self) -> RunFolder:
-        """Create the folder, take its lock (non-blocking) and remove orphaned temporary files."""
+    def acquire(self, blocking: bool = False) -> RunFolder:
+        """Create the folder, take its lock and remove orphaned temporary files.
+
+        Non-blocking by default (a second writer is refused at once); `blocking` waits, for short
+        critical sections such as writing a summary that several processes share.
+        """
         if self._lock_fd is not None:
             return self
         if self.path.exists() and not self.path.is_dir():
@@ -185,7 +190,7 @@ class RunFolder:
         self.path.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
         except OSError as e:
             holder = _read_pid(fd)
             os.close(fd)

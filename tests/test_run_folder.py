@@ -223,6 +223,33 @@ def test_signal_checkpoints_prints_the_resume_command_and_resumes_exactly(
     assert rows(ref / "episodes.csv") == rows(log)
 
 
+def test_pretrain_sigterm_checkpoints_and_its_resume_hint_finishes_the_run(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    args = pretrain_args(out)
+    args[args.index("--steps") + 1] = "1500"
+    cmd = [sys.executable, "-m", "socnav_mj.cli", *args, "--json"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None and not (out / "progress.csv").exists():
+        time.sleep(0.02)
+    time.sleep(0.5)
+    assert proc.poll() is None, f"run ended before the signal: {proc.communicate()[1][-2000:]}"
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]
+    state = load_checkpoint(out / "checkpoint.pt", "socnav_mj.pretrain.checkpoint/1")
+    assert 0 < int(state["loop"]["env_steps"]) < 1500 and not state["complete"]
+    hint = [line for line in err.splitlines() if "--resume" in line]
+    assert len(hint) == 1, err[-2000:]
+    resume = shlex.split(hint[0].split(": ", 2)[-1])
+    assert resume[:2] == ["socnav-mj", "pretrain"] and resume[-1] == "--resume"
+    done = subprocess.run([sys.executable, "-m", "socnav_mj.cli", *resume[1:]], cwd=ROOT, env=ENV,
+                          capture_output=True, text=True, timeout=180)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert load_checkpoint(out / "checkpoint.pt", "socnav_mj.pretrain.checkpoint/1")["complete"]
+
+
 # -------------------------------------------------------------- 4. validate before the first write
 def test_pretrain_with_a_bad_robot_writes_nothing_and_the_corrected_rerun_works(tmp_path: Path,
                                                                                 capsys) -> None:  # fmt: skip

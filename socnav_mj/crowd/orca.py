@@ -1,0 +1,473 @@
+"""ORCA pedestrians that move as CrowdNav's humans do (python-rvo2 semantics, numpy, float64).
+
+CrowdNav (`crowd_sim/envs/policy/orca.py`) gives every human a private RVO2 simulator each step:
+agent 0 is the human (radius r + 0.01 + safety_space, max speed its own v_pref, its last
+velocity), the others are the humans it observes (same inflated radius, their last velocity), and
+one `doStep` yields agent 0's new velocity. RVO2's velocity solve reads only the neighbours'
+positions, velocities and radii, so this equals one ORCA solve per human with every other human
+as a reciprocal neighbour, all computed from the same state (synchronous update). This module
+does that for all humans at once:
+
+1. neighbours: the `max_neighbors` nearest others strictly within `neighbor_dist` (RVO2's
+   kd-tree query), nearest first;
+2. one ORCA half-plane per neighbour (van den Berg et al. 2011; RVO2's `Agent::computeNewVelocity`):
+   the velocity-obstacle cut-off circle or a leg for the time horizon `time_horizon`, and, when
+   the two discs already overlap, the cut-off circle of one time step `dt`; each agent takes
+   half of the avoidance (point = v + u / 2);
+3. the 2-D linear program: the velocity closest to the preferred one inside every half-plane and
+   the max-speed disc (RVO2's `linearProgram2`); when that is empty, the velocity that minimises
+   the largest half-plane violation (`linearProgram3`).
+
+Step 3 is solved, for all agents at once, by enumerating the optimum's possible positions (the
+clipped preferred velocity, its projection on each line, each pair of lines' intersection, each
+line's crossings of the max-speed circle) and keeping the feasible one closest to the preferred
+velocity. The optimum of a closest-point problem over a convex region is unique, so this is the
+same velocity RVO2's incremental solver reaches (`reference_linear_program` is a line-by-line
+port used by the tests and for the rare infeasible agents, which go through `linearProgram3`).
+
+Positions are integrated as CrowdNav does (`Agent.step`: p + v dt, with v the new velocity; the
+rvo2 simulator's own positions are discarded), and the preferred velocity is CrowdNav's: the
+vector to the goal, normalised to 1 m/s when the goal is farther than 1 m (so the human slows down
+linearly inside 1 m and is pushed around reciprocally once there; CrowdNav never stops a human).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: RVO2's `RVO_EPSILON`: lines closer to parallel than this are treated as parallel
+RVO_EPSILON = 1e-5
+
+
+def preferred_velocities(
+    positions: np.ndarray, goals: np.ndarray, pref_speed: float = 1.0
+) -> np.ndarray:
+    """CrowdNav's preferred velocity: towards the goal, magnitude min(pref_speed, distance).
+
+    CrowdNav normalises the goal vector to unit length when it is longer than 1 (its unit is
+    1 m/s whatever v_pref is; v_pref only caps the speed through rvo2's max speed) and keeps it
+    as is inside 1 m. An agent exactly at its goal gets (0, 0), never a division by zero.
+    """
+    return _as_xy(_preferred(_as_complex(positions), _as_complex(goals), pref_speed))
+
+
+def _det(ax, ay, bx, by):
+    return ax * by - ay * bx
+
+
+@dataclass
+class OrcaCrowd:
+    """CrowdNav-equivalent ORCA for a crowd of identical humans (RVO2 settings of CrowdNav).
+
+    `radius` is the humans' body radius; RVO2 sees `radius + radius_inflation + safety_space`
+    (CrowdNav adds 0.01 m to every agent it puts in the simulator, on both sides of a pair).
+    `max_speed` caps the ORCA velocity (the radius of the linear program's disc); None means
+    `v_pref`, because CrowdNav gives a human's own rvo2 agent max speed = its v_pref. Unlike
+    navground's ORCA the cap is not the preferred speed, so a slow or resting human can still
+    speed up to dodge. `time_horizon_obst` is kept for parity with RVO2; there are no static
+    obstacles.
+    """
+
+    radius: float = 0.3
+    v_pref: float = 1.0
+    neighbor_dist: float = 10.0
+    max_neighbors: int = 10
+    time_horizon: float = 5.0
+    time_horizon_obst: float = 5.0
+    safety_space: float = 0.0
+    max_speed: float | None = None
+    radius_inflation: float = 0.01
+    pref_speed: float = 1.0
+
+    #: agents (rows) whose linear program was infeasible on the last `step` (linearProgram3)
+    last_infeasible: np.ndarray | None = field(default=None, init=False, repr=False)
+
+    @property
+    def rvo_radius(self) -> float:
+        """The radius an agent has in RVO2 (body + CrowdNav's 0.01 m + safety space)."""
+        return self.radius + self.radius_inflation + self.safety_space
+
+    @property
+    def speed_cap(self) -> float:
+        return self.v_pref if self.max_speed is None else self.max_speed
+
+    # -- one ORCA solve for every agent -----------------------------------------------------
+    def step(
+        self,
+        positions: np.ndarray,
+        velocities: np.ndarray,
+        preferred_velocities: np.ndarray,
+        dt: float,
+        extra_positions: np.ndarray | None = None,
+        extra_velocities: np.ndarray | None = None,
+        extra_radii: np.ndarray | float | None = None,
+    ) -> np.ndarray:
+        """New velocities (N, 2) of N agents, from one synchronous ORCA solve.
+
+        `extra_*` are agents that are sensed but not solved for (a visible robot, as CrowdNav
+        adds it to each human's simulator): body radii, inflated here like every rvo2 agent.
+        """
+        z, w, pref = _as_complex(positions), _as_complex(velocities), _as_complex(
+            preferred_velocities)
+        extra = None
+        if extra_positions is not None and len(extra_positions):
+            ez = _as_complex(extra_positions)
+            er = np.broadcast_to(np.asarray(extra_radii, dtype=np.float64), ez.shape)
+            extra = (ez, _as_complex(extra_velocities),
+                     er + self.radius_inflation + self.safety_space)
+        return _as_xy(self.step_complex(z, w, pref, dt, extra))
+
+    def step_complex(self, z, w, pref, dt, extra=None) -> np.ndarray:
+        """`step` on positions, velocities and preferred velocities as complex arrays (N,)."""
+        n = len(z)
+        if extra is not None:
+            all_z, all_w = np.concatenate([z, extra[0]]), np.concatenate([w, extra[1]])
+            all_r = np.concatenate([np.full(n, self.rvo_radius), extra[2]])
+        else:
+            all_z, all_w, all_r = z, w, None
+        k = min(self.max_neighbors, len(all_z) - 1)
+        cap = self.speed_cap
+        self.last_infeasible = np.zeros(0, dtype=np.intp)
+        if n == 0 or k <= 0:
+            return _clip(pref, cap)
+        with np.errstate(all="ignore"):  # masked-out branches may divide by zero
+            d, q = self._orca_lines(z, w, all_z, all_w, all_r, k, dt)
+            new_v, infeasible = _linear_program2(d, q, pref, cap)
+            if len(infeasible):  # RVO2's linearProgram3: the least violation
+                new_v[infeasible] = _linear_program3(d[:, infeasible], q[:, infeasible], cap)
+        self.last_infeasible = infeasible
+        return new_v
+
+    def _orca_lines(self, z, w, all_z, all_w, all_r, k, dt):
+        """ORCA half-planes of every agent: direction d and point q, complex (K, N).
+
+        Neighbours: RVO2's `computeNeighbors` keeps the `max_neighbors` nearest agents whose
+        squared distance is strictly below neighbor_dist^2. The lines are those of
+        `computeNewVelocity` (the linear programs below do not depend on their order). An
+        agent with fewer neighbours gets neutral lines that no velocity in the disc violates.
+        """
+        n, m = len(z), len(all_z)
+        rel = all_z[None, :] - z[:, None]  # (N, M): neighbour minus self
+        d2 = (rel * rel.conj()).real
+        if k < m - 1:
+            d2.flat[:: m + 1] = np.inf  # never pick oneself
+            nbr = np.argpartition(d2, k - 1, axis=1)[:, :k].T  # (K, N)
+        else:
+            nbr = _others(n, m)
+        flat = nbr + np.arange(0, n * m, m)
+        dist_sq = d2.ravel()[flat]
+        r = rel.ravel()[flat]
+        valid = dist_sq < self.neighbor_dist * self.neighbor_dist
+        u_rel = w - all_w[nbr]  # relative velocity: self minus neighbour
+        cr = 2.0 * self.rvo_radius if all_r is None else self.rvo_radius + all_r[nbr]
+        cr_sq = cr * cr
+
+        # No overlap: w from the cut-off centre (relative position / tau) to the velocity.
+        inv_tau = 1.0 / self.time_horizon
+        wv = u_rel - inv_tau * r
+        w_sq = (wv * wv.conj()).real
+        dot1 = (wv * r.conj()).real
+        cutoff = (dot1 < 0.0) & (dot1 * dot1 > cr_sq * w_sq)
+        w_len = np.sqrt(w_sq)
+        unit_w = wv / w_len
+        # legs: the left one is r (leg + i cr) / |r|^2, the right one r (-leg + i cr) / |r|^2
+        leg = np.sqrt(dist_sq - cr_sq)
+        leg = np.where((r.conj() * wv).imag > 0.0, leg, -leg)
+        leg_dir = r * (leg + 1j * cr) / dist_sq
+        dot2 = (u_rel * leg_dir.conj()).real
+        d = np.where(cutoff, -1j * unit_w, leg_dir)
+        u = np.where(cutoff, (cr * inv_tau - w_len) * unit_w, dot2 * leg_dir - u_rel)
+
+        collide = (dist_sq <= cr_sq) & valid
+        if collide.any():  # overlapping discs: cut-off circle of one time step
+            inv_dt = 1.0 / dt
+            cw = u_rel - inv_dt * r
+            cw_len = np.abs(cw)
+            # RVO2 divides by |w| unguarded; |w| = 0 needs coincident centres moving alike.
+            # Use the x axis then rather than NaN.
+            unit_cw = np.where(cw_len > 0.0, cw / cw_len, 1.0)
+            d = np.where(collide, -1j * unit_cw, d)
+            u = np.where(collide, (cr * inv_dt - cw_len) * unit_cw, u)
+        # an absent neighbour: the line v_y >= -1e6, met by every velocity in the disc
+        return np.where(valid, d, 1.0), np.where(valid, w + 0.5 * u, -1e6j)
+
+    # -- CrowdNav's human loop --------------------------------------------------------------
+    def simulate(
+        self, starts: np.ndarray, goals: np.ndarray, steps: int, dt: float
+    ) -> np.ndarray:
+        """Positions (steps + 1, N, 2) of humans released at rest at `starts`, as CrowdNav moves them.
+
+        Each step: preferred velocity from the current positions, one synchronous ORCA solve,
+        then p <- p + v dt and the stored velocity <- v (CrowdNav's `Human.step` with an
+        ActionXY). Goals are never reassigned and nobody stops at the goal.
+        """
+        z = _as_complex(starts).copy()
+        g = _as_complex(goals)
+        w = np.zeros_like(z)
+        out = np.empty((steps + 1, len(z)), dtype=np.complex128)
+        out[0] = z
+        for t in range(steps):
+            w = self.step_complex(z, w, _preferred(z, g, self.pref_speed), dt)
+            z = z + w * dt
+            out[t + 1] = z
+        return out.view(np.float64).reshape(steps + 1, -1, 2)
+
+
+_OTHERS: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _others(n: int, m: int) -> np.ndarray:
+    """(M - 1, N) indices of every agent but oneself, for crowds within max_neighbors."""
+    if (n, m) not in _OTHERS:
+        _OTHERS[n, m] = np.array([[j for j in range(m) if j != a] for a in range(n)]).T.copy()
+    return _OTHERS[n, m]
+
+
+def _as_complex(xy) -> np.ndarray:
+    """(N, 2) float rows as N complex numbers x + iy (one array op per 2-D vector op)."""
+    a = np.ascontiguousarray(xy, dtype=np.float64).reshape(-1, 2)
+    return a.view(np.complex128)[:, 0]
+
+
+def _as_xy(z: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(z).view(np.float64).reshape(-1, 2)
+
+
+def _preferred(z: np.ndarray, g: np.ndarray, pref_speed: float) -> np.ndarray:
+    delta = g - z
+    dist = np.abs(delta)
+    return np.where(dist > pref_speed, delta * (pref_speed / np.maximum(dist, 1e-300)), delta)
+
+
+def _clip(z: np.ndarray, cap: float) -> np.ndarray:
+    """Velocities scaled down onto the disc |v| <= cap (RVO2's start of linearProgram2)."""
+    speed = np.abs(z)
+    return np.where(speed > cap, z * (cap / np.maximum(speed, 1e-300)), z)
+
+
+def _linear_program2(d, q, pref, cap):
+    """RVO2's linearProgram2 for every agent: the velocity closest to `pref` inside every
+    half-plane and the disc |v| <= cap. d, q: (K, N) lines. Returns (velocities, infeasible).
+
+    A line (direction d, point q) admits v when det(d, q - v) <= 0 (RVO2's test). The clipped
+    preferred velocity is kept when it violates no line, as RVO2 does. Otherwise the optimum
+    lies on some line, and on line k it is RVO2's linearProgram1 taken against *all* other
+    lines: the projection of pref clamped to the segment that the disc and the other
+    half-planes leave. The best of those points is the optimum, which RVO2's incremental
+    solver also reaches (it is unique). Agents with no admissible segment are infeasible.
+    """
+    v0 = _clip(pref, cap)
+    dc = d.conj()
+    need = np.flatnonzero(((dc * (q - v0)).imag > 0.0).any(axis=0))
+    if len(need) == 0:
+        return v0, need
+    D, Q, P, Dc = d[:, need], q[:, need], pref[need], dc[:, need]
+    dot = (Q * Dc).real
+    disc = dot * dot + cap * cap - (Q * Q.conj()).real
+    root = np.sqrt(disc)  # NaN where the disc misses the line: the line fails below
+    # RVO2's linearProgram1 terms for line k against line i: denominator det(d_k, d_i),
+    # numerator det(d_i, q_k - q_i), parallel if |den| <= RVO_EPSILON. Laid out (i, k * R + r)
+    # so that every operation runs along one long contiguous axis.
+    k = len(D)
+    Dc_i, D_i = np.tile(Dc, (1, k)), np.tile(D, (1, k))
+    den = (Dc.ravel() * D_i).imag
+    num = (Dc_i * Q.ravel()).imag - np.tile((Dc * Q).imag, (1, k))
+    t = num / den
+    shape = D.shape
+    t_right = np.minimum(
+        -dot + root, np.where(den > RVO_EPSILON, t, np.inf).min(axis=0).reshape(shape))
+    t_left = np.maximum(
+        -dot - root, np.where(den < -RVO_EPSILON, t, -np.inf).max(axis=0).reshape(shape))
+    blocked = ((np.abs(den) <= RVO_EPSILON) & (num < 0.0)).any(axis=0).reshape(shape)
+    ok = (t_left <= t_right) & ~blocked  # False where root is NaN
+    tp = np.minimum(np.maximum((Dc * (P - Q)).real, t_left), t_right)
+    cand = Q + tp * D
+    cost = np.where(ok, np.abs(cand - P), np.inf)
+    best = cost.argmin(axis=0)
+    cols = np.arange(len(need))
+    result = v0.copy()
+    result[need] = cand[best, cols]
+    return result, need[np.isinf(cost[best, cols])]
+
+
+_INDEX_SETS: dict[int, tuple[np.ndarray, ...]] = {}
+
+
+def _index_sets(k: int) -> tuple[np.ndarray, ...]:
+    """Index arrays of the line pairs (i < j) and triples (a < b < e) among k lines."""
+    if k not in _INDEX_SETS:
+        i, j = np.triu_indices(k, 1)
+        tri = np.array([(a, b, e) for a in range(k) for b in range(a + 1, k)
+                        for e in range(b + 1, k)], dtype=np.intp).reshape(-1, 3)
+        _INDEX_SETS[k] = (i, j, tri[:, 0], tri[:, 1], tri[:, 2])
+    return _INDEX_SETS[k]
+
+
+def _linear_program3(d, q, cap):
+    """RVO2's linearProgram3 for infeasible agents: the velocity in the disc that minimises
+    the largest violation det(d_j, q_j - v) over the lines (K, R) (a 3-D linear program in
+    velocity and violation, which RVO2 solves incrementally).
+
+    Its optimum is a vertex: the disc point that best meets a single line (cap n_i, with
+    n = i d the line's inward normal), a point of the circle where two lines are equally
+    violated, or a point where three are. All are evaluated; the least violating one wins.
+    """
+    nv = 1j * d  # violation_j(v) = c_j - n_j . v
+    c = (nv.conj() * q).real
+    i, j, a, b, e = _index_sets(len(d))
+    # circle points where lines i and j are equally violated: m . v = f with m = n_i - n_j
+    m, f = nv[i] - nv[j], c[i] - c[j]
+    m_sq = (m * m.conj()).real
+    foot = m * (f / m_sq)
+    along = -1j * m * np.sqrt((cap * cap - f * f / m_sq) / m_sq)  # NaN off the circle
+    # three lines equally violated: (n_a - n_b) . v = c_a - c_b, (n_a - n_e) . v = c_a - c_e
+    m1, f1 = nv[a] - nv[b], c[a] - c[b]
+    m2, f2 = nv[a] - nv[e], c[a] - c[e]
+    vertex = -1j * (f1 * m2 - f2 * m1) / (m1.conj() * m2).imag
+    cand = np.concatenate([cap * nv, foot + along, foot - along, vertex]).T  # (R, C)
+    # violations laid out (line, agent, candidate): the long candidate axis innermost
+    nx, ny = nv.real[:, :, None], nv.imag[:, :, None]
+    worst = (c[:, :, None] - nx * cand.real - ny * cand.imag).max(axis=0)
+    worst = np.where(np.abs(cand) <= cap * (1.0 + 1e-9), worst, np.inf)  # NaN fails too
+    return cand[np.arange(len(cand)), worst.argmin(axis=1)]
+
+
+# -- RVO2's linear programs, line by line (scalar; for infeasible agents and for tests) --------
+Line = tuple[float, float, float, float]  # direction x, y, point x, y
+
+
+def _lp1(lines: list[Line], no: int, radius: float, opt: tuple[float, float],
+         direction_opt: bool) -> tuple[float, float] | None:
+    """RVO2's linearProgram1: the best point on line `no` under lines < no and the disc."""
+    dx, dy, qx, qy = lines[no]
+    dot = qx * dx + qy * dy
+    disc = dot * dot + radius * radius - (qx * qx + qy * qy)
+    if disc < 0.0:
+        return None  # the max-speed circle misses the line
+    root = math.sqrt(disc)
+    t_left, t_right = -dot - root, -dot + root
+    for i in range(no):
+        idx, idy, iqx, iqy = lines[i]
+        den = _det(dx, dy, idx, idy)
+        num = _det(idx, idy, qx - iqx, qy - iqy)
+        if abs(den) <= RVO_EPSILON:  # (almost) parallel
+            if num < 0.0:
+                return None
+            continue
+        t = num / den
+        if den >= 0.0:
+            t_right = min(t_right, t)
+        else:
+            t_left = max(t_left, t)
+        if t_left > t_right:
+            return None
+    if direction_opt:
+        t = t_right if opt[0] * dx + opt[1] * dy > 0.0 else t_left
+    else:
+        t = dx * (opt[0] - qx) + dy * (opt[1] - qy)
+        t = min(max(t, t_left), t_right)
+    return qx + t * dx, qy + t * dy
+
+
+def _lp2(lines: list[Line], radius: float, opt: tuple[float, float], direction_opt: bool,
+         result: tuple[float, float] | None = None) -> tuple[int, tuple[float, float]]:
+    """RVO2's linearProgram2: (index of the first line that fails, or len(lines); result)."""
+    ox, oy = opt
+    if direction_opt:
+        result = (ox * radius, oy * radius)
+    elif ox * ox + oy * oy > radius * radius:
+        norm = math.hypot(ox, oy)
+        result = (ox / norm * radius, oy / norm * radius)
+    else:
+        result = (ox, oy)
+    for i, (dx, dy, qx, qy) in enumerate(lines):
+        if _det(dx, dy, qx - result[0], qy - result[1]) > 0.0:
+            new = _lp1(lines, i, radius, opt, direction_opt)
+            if new is None:
+                return i, result
+            result = new
+    return len(lines), result
+
+
+def _lp3(lines: list[Line], begin: int, radius: float,
+         result: tuple[float, float]) -> tuple[float, float]:
+    """RVO2's linearProgram3 (no obstacle lines): minimise the largest violation."""
+    distance = 0.0
+    for i in range(begin, len(lines)):
+        dx, dy, qx, qy = lines[i]
+        if _det(dx, dy, qx - result[0], qy - result[1]) > distance:
+            proj: list[Line] = []
+            for j in range(i):
+                jdx, jdy, jqx, jqy = lines[j]
+                det = _det(dx, dy, jdx, jdy)
+                if abs(det) <= RVO_EPSILON:
+                    if dx * jdx + dy * jdy > 0.0:
+                        continue  # same direction
+                    px, py = 0.5 * (qx + jqx), 0.5 * (qy + jqy)
+                else:
+                    s = _det(jdx, jdy, qx - jqx, qy - jqy) / det
+                    px, py = qx + s * dx, qy + s * dy
+                ex, ey = jdx - dx, jdy - dy
+                norm = math.hypot(ex, ey)
+                proj.append((ex / norm, ey / norm, px, py))
+            fail, new = _lp2(proj, radius, (-dy, dx), True)
+            if fail >= len(proj):
+                result = new  # otherwise float error: RVO2 keeps the current result
+            distance = _det(dx, dy, qx - result[0], qy - result[1])
+    return result
+
+
+def reference_linear_program(
+    lines: list[Line], max_speed: float, pref: tuple[float, float]
+) -> tuple[float, float]:
+    """RVO2's velocity choice for one agent: linearProgram2, then linearProgram3 if it fails.
+
+    `lines` are (direction x, direction y, point x, point y) in RVO2's order.
+    """
+    fail, result = _lp2(lines, max_speed, pref, False)
+    if fail < len(lines):
+        result = _lp3(lines, fail, max_speed, result)
+    return result
+
+
+def crowd_statistics(
+    positions: np.ndarray, goals: np.ndarray, dt: float, reach: float = 0.3, close: float = 0.6
+) -> dict[str, float]:
+    """The statistics that compare a crowd with CrowdNav's recordings.
+
+    `positions` (cases, T, N, 2), `goals` (cases, N, 2). Returns the mean speed over all humans
+    and steps, the share of humans within `reach` of their goal at some instant, the share of
+    instants at which some pair is closer than `close` between centres (2 radii: touching
+    bodies), and the smallest centre distance seen.
+    """
+    pos = np.asarray(positions, dtype=np.float64)
+    n = pos.shape[2]
+    speed = np.linalg.norm(np.diff(pos, axis=1), axis=-1) / dt
+    to_goal = np.linalg.norm(pos - np.asarray(goals, dtype=np.float64)[:, None], axis=-1)
+    i, j = np.triu_indices(n, 1)
+    pair = np.linalg.norm(pos[:, :, i] - pos[:, :, j], axis=-1)  # (cases, T, pairs)
+    nearest = pair.min(axis=-1)
+    return {
+        "mean_speed": float(speed.mean()),
+        "goal_reach": float((to_goal <= reach).any(axis=1).mean()),
+        "close_pair_share": float((nearest < close).mean()),
+        "min_distance": float(nearest.min()),
+    }
+
+
+def deviation_statistics(positions: np.ndarray, reference: np.ndarray) -> dict[str, float]:
+    """Distance between two replays of the same crowds (cases, T, N, 2), over every human and
+    every instant after the start: mean, median, 90th percentile and maximum [m]."""
+    dev = np.linalg.norm(
+        np.asarray(positions, dtype=np.float64)[:, 1:] - np.asarray(reference, np.float64)[:, 1:],
+        axis=-1,
+    )
+    return {
+        "mean": float(dev.mean()),
+        "median": float(np.median(dev)),
+        "p90": float(np.percentile(dev, 90)),
+        "max": float(dev.max()),
+    }

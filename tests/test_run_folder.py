@@ -8,6 +8,7 @@ Tiny runs (a toy base, a few episodes or steps) keep the file to about a minute.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import fcntl
 import os
 import shlex
@@ -25,7 +26,12 @@ from socnav_mj.diffusion import DiffusionConfig, DiffusionPolicy
 from socnav_mj.nets import GraphEncoder
 from socnav_mj.pipeline import adapt as adapt_mod
 from socnav_mj.pipeline.adapt import AdaptSettings, adapt_seed
-from socnav_mj.pipeline.common import PipelineError, RunDirError, load_checkpoint
+from socnav_mj.pipeline.common import (
+    ConfigMismatchError,
+    PipelineError,
+    RunDirError,
+    load_checkpoint,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {"learning_starts": 30, "batch_size": 16, "hidden": [16, 16], "embed_dim": 8}
@@ -175,6 +181,9 @@ def test_pretrain_and_distill_resume_without_a_checkpoint_are_refused(tmp_path: 
     env.close()
     dspec = DistillSpec(steps=6, batch=8, checkpoint_every=3, log_every=1, embed_dim=8, hidden_dim=16)
     distill([data], tmp_path / "b.pt", dspec, run_dir=tmp_path / "dr", progress=False, stop_after=3)
+    with pytest.raises(ConfigMismatchError, match=r"config.json differs .*spec\.lr: run has 0\.0003"):
+        distill([data], tmp_path / "b.pt", dataclasses.replace(dspec, lr=1e-2), run_dir=tmp_path / "dr",
+                progress=False, resume=True)  # fmt: skip
     (tmp_path / "dr" / "state.pt").unlink()
     before = snapshot(tmp_path / "dr")
     with pytest.raises(PipelineError, match="no checkpoint"):

@@ -9,26 +9,31 @@ as a reciprocal neighbour, all computed from the same state (synchronous update)
 does that for all humans at once:
 
 1. neighbours: the `max_neighbors` nearest others strictly within `neighbor_dist` (RVO2's
-   kd-tree query), nearest first;
+   kd-tree query);
 2. one ORCA half-plane per neighbour (van den Berg et al. 2011; RVO2's `Agent::computeNewVelocity`):
    the velocity-obstacle cut-off circle or a leg for the time horizon `time_horizon`, and, when
    the two discs already overlap, the cut-off circle of one time step `dt`; each agent takes
    half of the avoidance (point = v + u / 2);
 3. the 2-D linear program: the velocity closest to the preferred one inside every half-plane and
-   the max-speed disc (RVO2's `linearProgram2`); when that is empty, the velocity that minimises
-   the largest half-plane violation (`linearProgram3`).
+   the max-speed disc (RVO2's `linearProgram2`); when that is empty, the velocity in the disc
+   that minimises the largest half-plane violation (`linearProgram3`).
 
-Step 3 is solved, for all agents at once, by enumerating the optimum's possible positions (the
-clipped preferred velocity, its projection on each line, each pair of lines' intersection, each
-line's crossings of the max-speed circle) and keeping the feasible one closest to the preferred
-velocity. The optimum of a closest-point problem over a convex region is unique, so this is the
-same velocity RVO2's incremental solver reaches (`reference_linear_program` is a line-by-line
-port used by the tests and for the rare infeasible agents, which go through `linearProgram3`).
+RVO2 solves step 3 incrementally, one agent and one line at a time. Here it is solved for all
+agents at once, from the same optimality facts: the closest-point optimum is unique and lies
+on a line the clipped preferred velocity violates, where it is linearProgram1 against all other
+lines; the least-violation optimum is a vertex (one line on the circle, two lines on the circle,
+or three lines inside). `reference_linear_program`, a line-by-line port of RVO2's three
+programs, is the yardstick the tests hold the vectorised solves to (equal to 1e-7 m/s).
 
 Positions are integrated as CrowdNav does (`Agent.step`: p + v dt, with v the new velocity; the
 rvo2 simulator's own positions are discarded), and the preferred velocity is CrowdNav's: the
 vector to the goal, normalised to 1 m/s when the goal is farther than 1 m (so the human slows down
 linearly inside 1 m and is pushed around reciprocally once there; CrowdNav never stops a human).
+
+RVO2 computes in float32 and this module in float64. One step from the same state agrees to
+about 1e-6 m, except where linearProgram3 meets nearly parallel lines: there RVO2's float32
+rounding reaches a few mm/s (it even returns speeds up to 1.0025 with max speed 1). In a dense
+crowd such a difference grows, so a few replayed cases leave CrowdNav's paths after a while.
 """
 
 from __future__ import annotations
@@ -54,7 +59,7 @@ def preferred_velocities(
     return _as_xy(_preferred(_as_complex(positions), _as_complex(goals), pref_speed))
 
 
-def _det(ax, ay, bx, by):
+def _det(ax: float, ay: float, bx: float, by: float) -> float:
     return ax * by - ay * bx
 
 
@@ -120,8 +125,16 @@ class OrcaCrowd:
                      er + self.radius_inflation + self.safety_space)
         return _as_xy(self.step_complex(z, w, pref, dt, extra))
 
-    def step_complex(self, z, w, pref, dt, extra=None) -> np.ndarray:
-        """`step` on positions, velocities and preferred velocities as complex arrays (N,)."""
+    def step_complex(
+        self,
+        z: np.ndarray,
+        w: np.ndarray,
+        pref: np.ndarray,
+        dt: float,
+        extra: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
+        """`step` on complex arrays (N,) x + iy: the loop that keeps its state complex skips two
+        conversions per step. `extra` = (positions, velocities, inflated radii) of sensed agents."""
         n = len(z)
         if extra is not None:
             all_z, all_w = np.concatenate([z, extra[0]]), np.concatenate([w, extra[1]])
@@ -141,7 +154,16 @@ class OrcaCrowd:
         self.last_infeasible = infeasible
         return new_v
 
-    def _orca_lines(self, z, w, all_z, all_w, all_r, k, dt):
+    def _orca_lines(
+        self,
+        z: np.ndarray,
+        w: np.ndarray,
+        all_z: np.ndarray,
+        all_w: np.ndarray,
+        all_r: np.ndarray | None,
+        k: int,
+        dt: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """ORCA half-planes of every agent: direction d and point q, complex (K, N).
 
         Neighbours: RVO2's `computeNeighbors` keeps the `max_neighbors` nearest agents whose
@@ -248,7 +270,9 @@ def _clip(z: np.ndarray, cap: float) -> np.ndarray:
     return np.where(speed > cap, z * (cap / np.maximum(speed, 1e-300)), z)
 
 
-def _linear_program2(d, q, pref, cap):
+def _linear_program2(
+    d: np.ndarray, q: np.ndarray, pref: np.ndarray, cap: float
+) -> tuple[np.ndarray, np.ndarray]:
     """RVO2's linearProgram2 for every agent: the velocity closest to `pref` inside every
     half-plane and the disc |v| <= cap. d, q: (K, N) lines. Returns (velocities, infeasible).
 
@@ -261,36 +285,37 @@ def _linear_program2(d, q, pref, cap):
     """
     v0 = _clip(pref, cap)
     dc = d.conj()
-    need = np.flatnonzero(((dc * (q - v0)).imag > 0.0).any(axis=0))
-    if len(need) == 0:
-        return v0, need
-    D, Q, P, Dc = d[:, need], q[:, need], pref[need], dc[:, need]
-    dot = (Q * Dc).real
-    disc = dot * dot + cap * cap - (Q * Q.conj()).real
-    root = np.sqrt(disc)  # NaN where the disc misses the line: the line fails below
-    # RVO2's linearProgram1 terms for line k against line i: denominator det(d_k, d_i),
-    # numerator det(d_i, q_k - q_i), parallel if |den| <= RVO_EPSILON. Laid out (i, k * R + r)
-    # so that every operation runs along one long contiguous axis.
-    k = len(D)
-    Dc_i, D_i = np.tile(Dc, (1, k)), np.tile(D, (1, k))
-    den = (Dc.ravel() * D_i).imag
-    num = (Dc_i * Q.ravel()).imag - np.tile((Dc * Q).imag, (1, k))
-    t = num / den
-    shape = D.shape
-    t_right = np.minimum(
-        -dot + root, np.where(den > RVO_EPSILON, t, np.inf).min(axis=0).reshape(shape))
-    t_left = np.maximum(
-        -dot - root, np.where(den < -RVO_EPSILON, t, -np.inf).max(axis=0).reshape(shape))
-    blocked = ((np.abs(den) <= RVO_EPSILON) & (num < 0.0)).any(axis=0).reshape(shape)
-    ok = (t_left <= t_right) & ~blocked  # False where root is NaN
-    tp = np.minimum(np.maximum((Dc * (P - Q)).real, t_left), t_right)
-    cand = Q + tp * D
-    cost = np.where(ok, np.abs(cand - P), np.inf)
+    violated = (dc * (q - v0)).imag > 0.0  # (K, N)
+    line, agent = np.nonzero(violated)  # the optimum lies on a line that v0 violates
+    if len(agent) == 0:
+        return v0, agent
+    # one linearProgram1 per (violated line k, agent): k's terms (P,), all lines i (K, P)
+    dk, qk, dck, pk = d[line, agent], q[line, agent], dc[line, agent], pref[agent]
+    D_i, Q_i = d[:, agent], q[:, agent]
+    dot = (qk * dck).real
+    disc = dot * dot + cap * cap - (qk * qk.conj()).real  # < 0: the disc misses line k
+    root = np.sqrt(np.maximum(disc, 0.0))
+    # RVO2's terms: denominator det(d_k, d_i), numerator det(d_i, q_k - q_i), parallel if
+    # |den| <= RVO_EPSILON (line k against itself is parallel with numerator 0: no bound)
+    den = (dck * D_i).imag
+    num = (D_i.conj() * (qk - Q_i)).imag
+    parallel = np.abs(den) <= RVO_EPSILON
+    t = num / np.where(parallel, 1.0, den)  # no NaN: they slow every reduction down
+    t_right = np.minimum(-dot + root, np.where(den > RVO_EPSILON, t, np.inf).min(axis=0))
+    t_left = np.maximum(-dot - root, np.where(den < -RVO_EPSILON, t, -np.inf).max(axis=0))
+    blocked = (parallel & (num < 0.0)).any(axis=0)
+    ok = (t_left <= t_right) & ~blocked & (disc >= 0.0)
+    tp = np.minimum(np.maximum((dck * (pk - qk)).real, t_left), t_right)
+    cand = qk + tp * dk
+    cost = np.full(violated.shape, np.inf)
+    cost[line, agent] = np.where(ok, np.abs(cand - pk), np.inf)
     best = cost.argmin(axis=0)
-    cols = np.arange(len(need))
+    rows = np.flatnonzero(violated.any(axis=0))
+    points = np.empty(violated.shape, dtype=np.complex128)
+    points[line, agent] = cand
     result = v0.copy()
-    result[need] = cand[best, cols]
-    return result, need[np.isinf(cost[best, cols])]
+    result[rows] = points[best[rows], rows]
+    return result, rows[np.isinf(cost[best[rows], rows])]
 
 
 _INDEX_SETS: dict[int, tuple[np.ndarray, ...]] = {}
@@ -306,33 +331,56 @@ def _index_sets(k: int) -> tuple[np.ndarray, ...]:
     return _INDEX_SETS[k]
 
 
-def _linear_program3(d, q, cap):
+def _linear_program3(d: np.ndarray, q: np.ndarray, cap: float) -> np.ndarray:
     """RVO2's linearProgram3 for infeasible agents: the velocity in the disc that minimises
     the largest violation det(d_j, q_j - v) over the lines (K, R) (a 3-D linear program in
     velocity and violation, which RVO2 solves incrementally).
 
     Its optimum is a vertex: the disc point that best meets a single line (cap n_i, with
     n = i d the line's inward normal), a point of the circle where two lines are equally
-    violated, or a point where three are. All are evaluated; the least violating one wins.
+    violated, or a point inside where three are. The single-line points are scored first;
+    a two- or three-line vertex is scored only if it meets the optimality conditions (on the
+    circle, v in the cone of the two normals; inside, the three normals surround the origin)
+    and its own lines' violation is below the best score so far.
     """
     nv = 1j * d  # violation_j(v) = c_j - n_j . v
-    c = (nv.conj() * q).real
+    nvc = nv.conj()
+    c = (nvc * q).real
+    rows = np.arange(d.shape[1])
+    single = cap * nv
+    worst = (c[:, None, :] - (nvc[:, None, :] * single[None, :, :]).real).max(axis=0)  # (K, R)
+    best_single = worst.argmin(axis=0)
+    upper = worst[best_single, rows]
     i, j, a, b, e = _index_sets(len(d))
     # circle points where lines i and j are equally violated: m . v = f with m = n_i - n_j
-    m, f = nv[i] - nv[j], c[i] - c[j]
+    ni, nj = nv[i], nv[j]
+    m, f = ni - nj, c[i] - c[j]
     m_sq = (m * m.conj()).real
     foot = m * (f / m_sq)
     along = -1j * m * np.sqrt((cap * cap - f * f / m_sq) / m_sq)  # NaN off the circle
+    pair = np.stack([foot + along, foot - along])  # (2, P, R)
+    span = (nvc[i] * nj).imag
+    in_cone = ((pair.conj() * nj).imag * span >= 0.0) & ((nvc[i] * pair).imag * span >= 0.0)
+    keep_pair = in_cone & (c[i] - (nvc[i] * pair).real < upper)  # NaN fails
     # three lines equally violated: (n_a - n_b) . v = c_a - c_b, (n_a - n_e) . v = c_a - c_e
-    m1, f1 = nv[a] - nv[b], c[a] - c[b]
-    m2, f2 = nv[a] - nv[e], c[a] - c[e]
+    na, nb, ne = nv[a], nv[b], nv[e]
+    m1, m2 = na - nb, na - ne
+    f1, f2 = c[a] - c[b], c[a] - c[e]
     vertex = -1j * (f1 * m2 - f2 * m1) / (m1.conj() * m2).imag
-    cand = np.concatenate([cap * nv, foot + along, foot - along, vertex]).T  # (R, C)
-    # violations laid out (line, agent, candidate): the long candidate axis innermost
-    nx, ny = nv.real[:, :, None], nv.imag[:, :, None]
-    worst = (c[:, :, None] - nx * cand.real - ny * cand.imag).max(axis=0)
-    worst = np.where(np.abs(cand) <= cap * (1.0 + 1e-9), worst, np.inf)  # NaN fails too
-    return cand[np.arange(len(cand)), worst.argmin(axis=1)]
+    s1, s2, s3 = (na.conj() * nb).imag, (nb.conj() * ne).imag, (ne.conj() * na).imag
+    surround = ((s1 >= 0.0) & (s2 >= 0.0) & (s3 >= 0.0)) | ((s1 <= 0.0) & (s2 <= 0.0) & (s3 <= 0.0))
+    keep_vertex = surround & (np.abs(vertex) <= cap) & (c[a] - (na.conj() * vertex).real < upper)
+    cand = np.concatenate([pair.reshape(-1, len(rows)), vertex])
+    kc, kr = np.nonzero(np.concatenate([keep_pair.reshape(-1, len(rows)), keep_vertex]))
+    result = single[best_single, rows]
+    if len(kc):
+        v = cand[kc, kr]
+        score = np.full(cand.shape, np.inf)
+        score[kc, kr] = (c[:, kr] - (nvc[:, kr] * v).real).max(axis=0)
+        best = score.argmin(axis=0)
+        better = score[best, rows] < upper
+        result[better] = cand[best[better], rows[better]]
+    return result
 
 
 # -- RVO2's linear programs, line by line (scalar; for infeasible agents and for tests) --------

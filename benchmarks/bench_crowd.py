@@ -1,0 +1,110 @@
+"""Cost of one crowd step: `socnav_mj.crowd.orca` against navground, same crowds, same process.
+
+For circle crossing with 15 pedestrians and square crossing with 30 (the task generators,
+test seeds), each episode of 60 steps (15 s at 0.25 s) is run three ways, interleaved so the
+shared machine's load hits all alike:
+  - `orca`: CrowdNav's human loop with `OrcaCrowd` (preferred velocity, ORCA solve, p += v dt);
+  - `navground_crowd`: `socnav_mj.crowd.Crowd.step` (navground's world update plus reading the
+    state back and re-targeting pedestrians near their goals: today's cost of a crowd step);
+  - `navground_update`: the bare `world.update(dt)` inside it (navground's C++ loop only).
+Medians over repeats of the per-step CPU time are reported, with the ratios of `orca` to both.
+
+    python benchmarks/bench_crowd.py [--episodes 10] [--repeats 5]
+
+Writes benchmarks/results/crowd.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from socnav_mj.crowd.orca import OrcaCrowd, preferred_velocities  # noqa: E402
+from socnav_mj.crowd.pedestrians import Crowd  # noqa: E402
+from socnav_mj.crowd.scenarios import generate  # noqa: E402
+
+DT = 0.25
+STEPS = 60
+CLOCK = time.process_time
+CROWDS = {"circle15": ("circle", 15), "square30": ("square", 30)}
+
+
+def time_orca(orca: OrcaCrowd, starts: np.ndarray, goals: np.ndarray) -> float:
+    """Seconds per step of CrowdNav's human loop on (N, 2) arrays, as `Crowd` would run it."""
+    p, v = starts.copy(), np.zeros_like(starts)
+    t0 = CLOCK()
+    for _ in range(STEPS):
+        v = orca.step(p, v, preferred_velocities(p, goals), DT)
+        p = p + v * DT
+    return (CLOCK() - t0) / STEPS
+
+
+def time_navground(crowd: Crowd, starts: np.ndarray, goals: np.ndarray) -> tuple[float, float]:
+    """(seconds per `Crowd.step`, seconds per bare `world.update` within the same episode)."""
+    crowd.reset(starts, goals)
+    t0 = CLOCK()
+    for _ in range(STEPS):
+        crowd.step(DT)
+    full = (CLOCK() - t0) / STEPS
+    crowd.reset(starts, goals)
+    world = crowd._world  # the navground world Crowd.step advances
+    t0 = CLOCK()
+    for _ in range(STEPS):
+        world.update(DT)
+    return full, (CLOCK() - t0) / STEPS
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "crowd.json")
+    args = ap.parse_args()
+    out: dict = {
+        "command": "python benchmarks/bench_crowd.py",
+        "clock": "process CPU time",
+        "machine": f"{platform.processor() or platform.machine()}, Python {platform.python_version()}",
+        "dt": DT,
+        "steps_per_episode": STEPS,
+        "crowds": {},
+    }
+    for name, (kind, n) in CROWDS.items():
+        layouts = [generate(kind, np.random.RandomState(1000 + e), n) for e in range(args.episodes)]
+        orca, crowd = OrcaCrowd(), Crowd()
+        samples: dict[str, list[float]] = {"orca": [], "navground_crowd": [], "navground_update": []}
+        for _ in range(args.repeats):
+            per = {key: [] for key in samples}
+            for sc in layouts:
+                per["orca"].append(time_orca(orca, sc.ped_starts, sc.ped_goals))
+                full, update = time_navground(crowd, sc.ped_starts, sc.ped_goals)
+                per["navground_crowd"].append(full)
+                per["navground_update"].append(update)
+            for key, values in per.items():
+                samples[key].append(float(np.mean(values)))
+        us = {key: statistics.median(values) * 1e6 for key, values in samples.items()}
+        out["crowds"][name] = {
+            "pedestrians": n,
+            "us_per_step": {key: round(value, 1) for key, value in us.items()},
+            "orca_vs_navground_crowd": round(us["orca"] / us["navground_crowd"], 2),
+            "orca_vs_navground_update": round(us["orca"] / us["navground_update"], 2),
+        }
+        row = out["crowds"][name]
+        print(f"{name}: orca {us['orca']:.0f} us/step, Crowd.step {us['navground_crowd']:.0f} us, "
+              f"world.update {us['navground_update']:.0f} us -> x{row['orca_vs_navground_crowd']} "
+              f"vs Crowd.step, x{row['orca_vs_navground_update']} vs world.update")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(out, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -322,12 +322,13 @@ _INDEX_SETS: dict[int, tuple[np.ndarray, ...]] = {}
 
 
 def _index_sets(k: int) -> tuple[np.ndarray, ...]:
-    """Index arrays of the line pairs (i < j) and triples (a < b < e) among k lines."""
+    """Flat (row-major k x k) indices of line pairs: (i, j, ij) for i < j, and (a, ab, ae, be,
+    ea) for triples a < b < e."""
     if k not in _INDEX_SETS:
         i, j = np.triu_indices(k, 1)
-        tri = np.array([(a, b, e) for a in range(k) for b in range(a + 1, k)
-                        for e in range(b + 1, k)], dtype=np.intp).reshape(-1, 3)
-        _INDEX_SETS[k] = (i, j, tri[:, 0], tri[:, 1], tri[:, 2])
+        a, b, e = np.array([(a, b, e) for a in range(k) for b in range(a + 1, k)
+                            for e in range(b + 1, k)], dtype=np.intp).reshape(-1, 3).T
+        _INDEX_SETS[k] = (i, j, i * k + j, a, a * k + b, a * k + e, b * k + e, e * k + a)
     return _INDEX_SETS[k]
 
 
@@ -343,36 +344,38 @@ def _linear_program3(d: np.ndarray, q: np.ndarray, cap: float) -> np.ndarray:
     circle, v in the cone of the two normals; inside, the three normals surround the origin)
     and its own lines' violation is below the best score so far.
     """
+    k, n_rows = d.shape
     nv = 1j * d  # violation_j(v) = c_j - n_j . v
     nvc = nv.conj()
     c = (nvc * q).real
-    rows = np.arange(d.shape[1])
-    single = cap * nv
-    worst = (c[:, None, :] - (nvc[:, None, :] * single[None, :, :]).real).max(axis=0)  # (K, R)
+    rows = np.arange(n_rows)
+    # pairwise terms, (k * k, R): conj(n_x) n_y holds n_x . n_y and det(n_x, n_y)
+    gram = (nvc[:, None, :] * nv[None, :, :]).reshape(k * k, n_rows)
+    det = gram.imag
+    diff_n = (nv[:, None, :] - nv[None, :, :]).reshape(k * k, n_rows)
+    diff_c = (c[:, None, :] - c[None, :, :]).reshape(k * k, n_rows)
+    worst = (c[:, None, :] - cap * gram.real.reshape(k, k, n_rows)).max(axis=0)  # (K, R)
     best_single = worst.argmin(axis=0)
     upper = worst[best_single, rows]
-    i, j, a, b, e = _index_sets(len(d))
+    i, j, ij, a, ab, ae, be, ea = _index_sets(k)
     # circle points where lines i and j are equally violated: m . v = f with m = n_i - n_j
-    ni, nj = nv[i], nv[j]
-    m, f = ni - nj, c[i] - c[j]
+    m, f, span = diff_n[ij], diff_c[ij], det[ij]
     m_sq = (m * m.conj()).real
     foot = m * (f / m_sq)
     along = -1j * m * np.sqrt((cap * cap - f * f / m_sq) / m_sq)  # NaN off the circle
     pair = np.stack([foot + along, foot - along])  # (2, P, R)
-    span = (nvc[i] * nj).imag
-    in_cone = ((pair.conj() * nj).imag * span >= 0.0) & ((nvc[i] * pair).imag * span >= 0.0)
-    keep_pair = in_cone & (c[i] - (nvc[i] * pair).real < upper)  # NaN fails
+    ni_c = nvc[i]
+    in_cone = ((pair.conj() * nv[j]).imag * span >= 0.0) & ((ni_c * pair).imag * span >= 0.0)
+    keep_pair = in_cone & (c[i] - (ni_c * pair).real < upper)  # NaN fails
     # three lines equally violated: (n_a - n_b) . v = c_a - c_b, (n_a - n_e) . v = c_a - c_e
-    na, nb, ne = nv[a], nv[b], nv[e]
-    m1, m2 = na - nb, na - ne
-    f1, f2 = c[a] - c[b], c[a] - c[e]
-    vertex = -1j * (f1 * m2 - f2 * m1) / (m1.conj() * m2).imag
-    s1, s2, s3 = (na.conj() * nb).imag, (nb.conj() * ne).imag, (ne.conj() * na).imag
-    surround = ((s1 >= 0.0) & (s2 >= 0.0) & (s3 >= 0.0)) | ((s1 <= 0.0) & (s2 <= 0.0) & (s3 <= 0.0))
-    keep_vertex = surround & (np.abs(vertex) <= cap) & (c[a] - (na.conj() * vertex).real < upper)
-    cand = np.concatenate([pair.reshape(-1, len(rows)), vertex])
-    kc, kr = np.nonzero(np.concatenate([keep_pair.reshape(-1, len(rows)), keep_vertex]))
-    result = single[best_single, rows]
+    s1, s2, s3 = det[ab], det[be], det[ea]
+    surround = np.minimum(np.minimum(s1, s2), s3) * np.maximum(np.maximum(s1, s2), s3) >= 0.0
+    m1, m2 = diff_n[ab], diff_n[ae]
+    vertex = -1j * (diff_c[ab] * m2 - diff_c[ae] * m1) / (s1 + s2 + s3)
+    keep_vertex = surround & (np.abs(vertex) <= cap) & (c[a] - (nvc[a] * vertex).real < upper)
+    cand = np.concatenate([pair.reshape(-1, n_rows), vertex])
+    kc, kr = np.nonzero(np.concatenate([keep_pair.reshape(-1, n_rows), keep_vertex]))
+    result = cap * nv[best_single, rows]
     if len(kc):
         v = cand[kc, kr]
         score = np.full(cand.shape, np.inf)

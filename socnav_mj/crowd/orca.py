@@ -190,15 +190,14 @@ class OrcaCrowd:
         # No overlap: w from the cut-off centre (relative position / tau) to the velocity.
         inv_tau = 1.0 / self.time_horizon
         wv = u_rel - inv_tau * r
-        w_sq = (wv * wv.conj()).real
-        dot1 = (wv * r.conj()).real
-        cutoff = (dot1 < 0.0) & (dot1 * dot1 > cr_sq * w_sq)
-        w_len = np.sqrt(w_sq)
+        w_len = np.abs(wv)
+        w_r = wv * r.conj()  # real: w . r; imaginary: det(r, w)
+        # RVO2's test dot < 0 and dot^2 > cr^2 |w|^2, i.e. dot < -cr |w|
+        cutoff = w_r.real < -cr * w_len
         unit_w = wv / w_len
         # legs: the left one is r (leg + i cr) / |r|^2, the right one r (-leg + i cr) / |r|^2
         leg = np.sqrt(dist_sq - cr_sq)
-        leg = np.where((r.conj() * wv).imag > 0.0, leg, -leg)
-        leg_dir = r * (leg + 1j * cr) / dist_sq
+        leg_dir = r * (np.where(w_r.imag > 0.0, leg, -leg) + 1j * cr) / dist_sq
         dot2 = (u_rel * leg_dir.conj()).real
         d = np.where(cutoff, -1j * unit_w, leg_dir)
         u = np.where(cutoff, (cr * inv_tau - w_len) * unit_w, dot2 * leg_dir - u_rel)

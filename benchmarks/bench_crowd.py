@@ -9,7 +9,7 @@ shared machine's load hits all alike:
   - `navground_update`: the bare `world.update(dt)` inside it (navground's C++ loop only).
 Medians over repeats of the per-step CPU time are reported, with the ratios of `orca` to both.
 
-    python benchmarks/bench_crowd.py [--episodes 10] [--repeats 5]
+    python benchmarks/bench_crowd.py [--episodes 10] [--repeats 7]
 
 Writes benchmarks/results/crowd.json.
 """
@@ -67,7 +67,7 @@ def time_navground(crowd: Crowd, starts: np.ndarray, goals: np.ndarray) -> tuple
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=10)
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "crowd.json")
     args = ap.parse_args()
     out: dict = {

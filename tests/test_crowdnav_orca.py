@@ -17,6 +17,7 @@ import pytest
 
 from socnav_mj.crowd.orca import (
     OrcaCrowd,
+    _least_violations,
     _linear_program2,
     _linear_program3,
     crowd_statistics,
@@ -153,8 +154,14 @@ def test_vectorised_programs_equal_rvo2s_incremental_ones(spread):
     pref = rng.normal(0, 0.8, 600) + 1j * rng.normal(0, 0.8, 600)
     with np.errstate(all="ignore"):
         v, infeasible = _linear_program2(d, q, pref, 1.0)
-        v[infeasible] = _linear_program3(d[:, infeasible], q[:, infeasible], 1.0)
+        vertices = _linear_program3(d[:, infeasible], q[:, infeasible], 1.0)
+        # the per-agent float solver, as used for a few infeasible agents at a time
+        one_by_one = np.concatenate([
+            _least_violations(d[:, rows], q[:, rows], pref[rows], 1.0)
+            for rows in np.array_split(infeasible, len(infeasible))])
     assert 0 < len(infeasible) < 600
+    np.testing.assert_allclose(one_by_one, vertices, atol=1e-7)
+    v[infeasible] = vertices
     for a in range(600):
         lines = [(d[j, a].real, d[j, a].imag, q[j, a].real, q[j, a].imag)
                  for j in range(10) if present[j, a]]

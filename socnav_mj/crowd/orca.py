@@ -22,8 +22,10 @@ RVO2 solves step 3 incrementally, one agent and one line at a time. Here it is s
 agents at once, from the same optimality facts: the closest-point optimum is unique and lies
 on a line the clipped preferred velocity violates, where it is linearProgram1 against all other
 lines; the least-violation optimum is a vertex (one line on the circle, two lines on the circle,
-or three lines inside). `reference_linear_program`, a line-by-line port of RVO2's three
-programs, is the yardstick the tests hold the vectorised solves to (equal to 1e-7 m/s).
+or three lines inside), enumerated for all conflicting agents at once, or, when only a few
+agents conflict, found by RVO2's incremental linearProgram3 on plain floats, which is cheaper
+then. `reference_linear_program`, a line-by-line port of RVO2's three programs, is the
+yardstick the tests hold every solver to (equal to 1e-7 m/s).
 
 Positions are integrated as CrowdNav does (`Agent.step`: p + v dt, with v the new velocity; the
 rvo2 simulator's own positions are discarded), and the preferred velocity is CrowdNav's: the
@@ -150,7 +152,8 @@ class OrcaCrowd:
             d, q = self._orca_lines(z, w, all_z, all_w, all_r, k, dt)
             new_v, infeasible = _linear_program2(d, q, pref, cap)
             if len(infeasible):  # RVO2's linearProgram3: the least violation
-                new_v[infeasible] = _linear_program3(d[:, infeasible], q[:, infeasible], cap)
+                new_v[infeasible] = _least_violations(d[:, infeasible], q[:, infeasible],
+                                                      pref[infeasible], cap)
         self.last_infeasible = infeasible
         return new_v
 
@@ -383,6 +386,101 @@ def _linear_program3(d: np.ndarray, q: np.ndarray, cap: float) -> np.ndarray:
         better = score[best, rows] < upper
         result[better] = cand[best[better], rows[better]]
     return result
+
+
+#: up to this many infeasible agents, linearProgram3 runs on plain floats one agent at a time
+#: (about 18 us each); beyond, the vectorised vertex enumeration (about 80 us + 10 us each) wins
+SCALAR_LP3_MAX = 6
+
+
+def _least_violations(d: np.ndarray, q: np.ndarray, pref: np.ndarray, cap: float) -> np.ndarray:
+    """linearProgram3 for the infeasible agents (lines (K, R)), by the cheaper of two solvers."""
+    if d.shape[1] > SCALAR_LP3_MAX:
+        return _linear_program3(d, q, cap)
+    start = _clip(pref, cap)
+    dx, dy, qx, qy = d.real.T.tolist(), d.imag.T.tolist(), q.real.T.tolist(), q.imag.T.tolist()
+    return np.array([complex(*_least_violation(dx[a], dy[a], qx[a], qy[a], cap,
+                                               start[a].real, start[a].imag))
+                     for a in range(len(start))])
+
+
+def _least_violation(dx: list[float], dy: list[float], qx: list[float], qy: list[float],
+                     cap: float, vx: float, vy: float) -> tuple[float, float]:
+    """RVO2's linearProgram3 for one agent, on plain floats (cheaper than `_linear_program3`
+    for a handful of agents), started from (vx, vy) with every line still to check.
+
+    The nested linearProgram2 / linearProgram1 in direction mode are written out. Started
+    anywhere, the incremental solve ends at the same least-violation optimum, since the
+    first line it takes up is one the start violates.
+    """
+    eps = RVO_EPSILON
+    distance = 0.0
+    sqrt = math.sqrt
+    for i in range(len(dx)):
+        dix, diy, qix, qiy = dx[i], dy[i], qx[i], qy[i]
+        if dix * (qiy - vy) - diy * (qix - vx) <= distance:
+            continue
+        # lines where line i and an earlier line j are equally violated
+        px_: list[float] = []
+        py_: list[float] = []
+        pdx: list[float] = []
+        pdy: list[float] = []
+        for j in range(i):
+            djx, djy, qjx, qjy = dx[j], dy[j], qx[j], qy[j]
+            det = dix * djy - diy * djx
+            if -eps <= det <= eps:
+                if dix * djx + diy * djy > 0.0:
+                    continue
+                px, py = 0.5 * (qix + qjx), 0.5 * (qiy + qjy)
+            else:
+                s = (djx * (qiy - qjy) - djy * (qix - qjx)) / det
+                px, py = qix + s * dix, qiy + s * diy
+            ex, ey = djx - dix, djy - diy
+            norm = sqrt(ex * ex + ey * ey)
+            pdx.append(ex / norm)
+            pdy.append(ey / norm)
+            px_.append(px)
+            py_.append(py)
+        # linearProgram2 in direction mode: go as far as possible along (-d_i.y, d_i.x)
+        ox, oy = -diy, dix
+        rx, ry = ox * cap, oy * cap
+        solved = True
+        for m in range(len(pdx)):
+            mdx, mdy, mqx, mqy = pdx[m], pdy[m], px_[m], py_[m]
+            if mdx * (mqy - ry) - mdy * (mqx - rx) <= 0.0:
+                continue
+            dot = mqx * mdx + mqy * mdy
+            disc = dot * dot + cap * cap - (mqx * mqx + mqy * mqy)
+            if disc < 0.0:
+                solved = False
+                break
+            root = sqrt(disc)
+            t_left, t_right = -dot - root, -dot + root
+            for n in range(m):
+                ndx, ndy = pdx[n], pdy[n]
+                den = mdx * ndy - mdy * ndx
+                num = ndx * (mqy - py_[n]) - ndy * (mqx - px_[n])
+                if -eps <= den <= eps:
+                    if num < 0.0:
+                        solved = False
+                        break
+                    continue
+                t = num / den
+                if den >= 0.0:
+                    t_right = min(t_right, t)
+                else:
+                    t_left = max(t_left, t)
+                if t_left > t_right:
+                    solved = False
+                    break
+            if not solved:
+                break
+            t = t_right if ox * mdx + oy * mdy > 0.0 else t_left
+            rx, ry = mqx + t * mdx, mqy + t * mdy
+        if solved:  # otherwise float error: RVO2 keeps the current result
+            vx, vy = rx, ry
+        distance = dix * (qiy - vy) - diy * (qix - vx)
+    return vx, vy
 
 
 # -- RVO2's linear programs, line by line (scalar; for infeasible agents and for tests) --------

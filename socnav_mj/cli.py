@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from socnav_mj.argtypes import nonneg_int, positive_int
 from socnav_mj.rendering import RenderingUnavailableError
 
 
@@ -149,7 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev = sub.add_parser("evaluate", help="evaluate reference or learned policies on fixed seeds")
     ev.add_argument("--task", default="Circle15")
     ev.add_argument("--policy", nargs="+", default=["orca"], help="orca, straight or base")
-    ev.add_argument("--episodes", type=int, default=None, help="first N seeds of the suite")
+    ev.add_argument("--episodes", type=positive_int, default=None, help="first N seeds of the suite")
     ev.add_argument("--suite", default="test", help="test (seeds 1000..1499) or val (0..99)")
     ev.add_argument("--robot", default=None, help="holonomic or mecanum (default: the task's)")
     ev.add_argument("--dynamics", default=None, help="dynamics profile, e.g. heavy_payload+low_friction")
@@ -164,8 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--robot", default=None)
     rd.add_argument("--dynamics", default=None)
     rd.add_argument("--base", default=None, help="base policy checkpoint for --policy base")
-    rd.add_argument("--seed", type=int, default=1000)
-    rd.add_argument("--size", type=int, default=480, help="frame width and height in pixels")
+    rd.add_argument("--seed", type=nonneg_int, default=1000)
+    rd.add_argument("--size", type=positive_int, default=480, help="frame width and height in pixels")
     rd.add_argument("--out", default="episode.mp4")
     rd.add_argument("--json", action="store_true")
     rd.set_defaults(func=cmd_render)
@@ -180,7 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--task", default="Circle15")
     be.add_argument("--robot", default=None)
     be.add_argument("--dynamics", default=None)
-    be.add_argument("--steps", type=int, default=5000)
+    be.add_argument("--steps", type=positive_int, default=5000)
     be.add_argument("--json", action="store_true")
     be.set_defaults(func=cmd_bench)
 

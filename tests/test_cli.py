@@ -65,3 +65,45 @@ def test_bench_env_json():
 def test_errors_are_named(args, message, capsys):
     assert main(args) == 2
     assert message in capsys.readouterr().err
+
+
+_ADAPT = ["adapt", "--task", "Circle15", "--out", "never_created"]
+_DISTILL = ["distill", "--data", "none.npz", "--out", "never.pt", "--steps", "10"]
+
+
+@pytest.mark.parametrize(
+    "args, flag, allowed",
+    [
+        ([*_ADAPT, "--threads", "0"], "--threads", "must be an integer >= 1, got '0'"),
+        ([*_ADAPT, "--episodes", "0"], "--episodes", "must be an integer >= 1, got '0'"),
+        ([*_ADAPT, "--seeds", "0", "0"], "--seeds", "values must be distinct, got [0, 0]"),
+        ([*_ADAPT, "--seeds", "-1"], "--seeds", "must be an integer >= 0, got '-1'"),
+        ([*_ADAPT, "--window", "0"], "--window", "must be an integer >= 1"),
+        ([*_ADAPT, "--traj-window", "-2"], "--traj-window", "must be an integer >= 0"),
+        ([*_ADAPT, "--checkpoint-every", "0"], "--checkpoint-every", "must be a number > 0"),
+        (["pretrain", "--algo", "sac", "--out", "x", "--steps", "-5"], "--steps", ">= 1, got '-5'"),
+        (["pretrain", "--algo", "sac", "--out", "x", "--steps", "9", "--seed", "-1"], "--seed", ">= 0"),
+        (["pretrain", "--algo", "sac", "--out", "x", "--steps", "ten"], "--steps", "expected an integer"),
+        (["collect", "--expert", "e.pt", "--out", "d.npz", "--episodes", "0"], "--episodes", ">= 1"),
+        (["collect", "--expert", "e.pt", "--out", "d.npz", "--episodes", "5", "--envs", "0"], "--envs",
+         ">= 1"),
+        ([*_DISTILL[:-1], "0"], "--steps", ">= 1"),
+        ([*_DISTILL, "--batch", "0"], "--batch", ">= 1"),
+        ([*_DISTILL, "--lr", "nan"], "--lr", "expected a finite number"),
+        ([*_DISTILL, "--val-fraction", "0.7"], "--val-fraction", "must be in [0, 0.5), got '0.7'"),
+        ([*_DISTILL, "--threads", "0"], "--threads", ">= 1"),
+        (["build-base", "--algo", "qsm", "--out", "b", "--seeds", "1", "1"], "--seeds", "distinct"),
+        (["build-base", "--algo", "qsm", "--out", "b", "--envs", "0"], "--envs", ">= 1"),
+        (["evaluate", "--episodes", "0"], "--episodes", ">= 1"),
+        (["bench", "env", "--steps", "0"], "--steps", ">= 1"),
+        (["render", "--size", "0"], "--size", ">= 1"),
+    ],
+)
+def test_bad_flag_values_are_one_line_errors(args, flag, allowed, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        main(args)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert f"error: argument {flag}" in err and allowed in err and "Traceback" not in err, err
+    assert not any(tmp_path.iterdir())  # refused before anything was written

@@ -81,3 +81,15 @@ def test_infeasible_scenario_is_an_error_not_a_hang():
     env = gymnasium.make("socnav_mj/Circle15-v0", robot="holonomic", num_pedestrians=40).unwrapped
     with pytest.raises(InfeasibleScenarioError, match="40 pedestrians is infeasible"):
         env.reset(seed=0)
+
+
+def test_bad_method_hyperparameters_name_the_key_the_value_and_the_range():
+    from socnav_mj.algos.dsrl import DSRLConfig
+    from socnav_mj.algos.sac import SACConfig
+
+    with pytest.raises(ValueError, match=r"noise_bound = -1\.0 is not allowed: must be > 0"):
+        DSRLConfig.from_toml(noise_bound=-1)
+    with pytest.raises(ValueError, match=r"batch_size = 0 is not allowed: must be >= 1"):
+        SACConfig.from_toml(batch_size=0)
+    with pytest.raises(ValueError, match=r"unknown dsrl preset 'wide'"):
+        DSRLConfig.from_toml(preset="wide")

@@ -23,6 +23,7 @@ from typing import Any
 import torch
 
 from socnav_mj._paths import ASSETS_DIR, from_portable, portable_path
+from socnav_mj.argtypes import Distinct, nonneg_int, positive_int
 from socnav_mj.pipeline.collect import CollectSpec, collect, resolve_expert, sha256_file
 from socnav_mj.pipeline.common import (
     PipelineError,
@@ -152,22 +153,23 @@ def register(sub: Any) -> None:
     """Add `socnav-mj build-base` to the CLI's subparsers (see cli.PIPELINE_COMMANDS)."""
     p = sub.add_parser("build-base", help="pretrain -> collect -> distill a base diffusion policy")
     p.add_argument("--algo", required=True, choices=("qsm", "sac"))
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--seeds", type=nonneg_int, nargs="+", default=[0, 1, 2], action=Distinct)
     p.add_argument("--task", default="Square30")
     p.add_argument("--robot", default="holonomic")
-    p.add_argument("--steps-pretrain", type=int, default=None,
+    p.add_argument("--steps-pretrain", type=positive_int, default=None,
                    help="env steps per expert when one must be trained (missing or --retrain)")
-    p.add_argument("--episodes-collect", type=int, default=5000, help="episodes per expert (paper: 5000)")
-    p.add_argument("--steps-distill", type=int, default=60000,
+    p.add_argument("--episodes-collect", type=positive_int, default=5000,
+                   help="episodes per expert (paper: 5000)")
+    p.add_argument("--steps-distill", type=positive_int, default=60000,
                    help="DDPM imitation steps (60k: see DistillSpec for the measured fidelity)")
     p.add_argument("--out", required=True, help="build directory (experts/, data/, distill/, base.pt)")
     p.add_argument("--retrain", action="store_true", help="train experts even if shipped ones exist")
     p.add_argument("--experts-dir", default=str(EXPERTS_DIR))
-    p.add_argument("--collect-seed", type=int, default=0)
-    p.add_argument("--envs", type=int, default=8, help="lock-stepped collection envs")
+    p.add_argument("--collect-seed", type=nonneg_int, default=0)
+    p.add_argument("--envs", type=positive_int, default=8, help="lock-stepped collection envs")
     add_spec_args(p)
     p.add_argument("--export", default=None, help="also copy base.pt here (e.g. assets/policies/...)")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=positive_int, default=1)
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_build_base)

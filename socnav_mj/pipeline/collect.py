@@ -49,6 +49,7 @@ import numpy as np
 import torch
 
 from socnav_mj._paths import portable_path
+from socnav_mj.argtypes import nonneg_int, positive_int
 from socnav_mj.eval import TEST_SEEDS, VAL_SEEDS
 from socnav_mj.eval.suites import COLLECT_SEED_OFFSET, COLLECT_SEED_STRIDE, collect_episode_seed
 from socnav_mj.pipeline.common import (
@@ -720,12 +721,14 @@ def register(sub: Any) -> None:
                         "ref:orca is a reference stand-in for smoke tests")
     p.add_argument("--task", default="Square30")
     p.add_argument("--robot", default="holonomic")
-    p.add_argument("--episodes", type=int, required=True, help="episodes per expert (paper: 5000)")
+    p.add_argument("--episodes", type=positive_int, required=True,
+                   help="episodes per expert (paper: 5000)")
     p.add_argument("--out", required=True, help="dataset file (.npz)")
-    p.add_argument("--seed", type=int, default=0, help="picks the block of training case seeds")
-    p.add_argument("--envs", type=int, default=8, help="lock-stepped envs (batched expert calls)")
-    p.add_argument("--shard-size", type=int, default=64, help="episodes per resumable shard")
-    p.add_argument("--num-pedestrians", type=int, default=None, help="task override (smoke tests)")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="picks the block of training case seeds")
+    p.add_argument("--envs", type=positive_int, default=8, help="lock-stepped envs (batched expert calls)")
+    p.add_argument("--shard-size", type=positive_int, default=64, help="episodes per resumable shard")
+    p.add_argument("--num-pedestrians", type=nonneg_int, default=None,
+                   help="task override (smoke tests)")
     p.add_argument("--force", action="store_true", help="overwrite --out / discard mismatched shards")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true")

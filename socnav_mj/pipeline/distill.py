@@ -38,13 +38,26 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from socnav_mj.algos.hparams import (
+    COUNT,
+    LEARNING_RATE,
+    Rule,
+    at_least,
+    check_overrides,
+    interval,
+    parse_sets,
+    positive,
+    validate_config,
+)
+from socnav_mj.argtypes import float_in, nonneg_int, positive_float, positive_int
 from socnav_mj.diffusion import DiffusionConfig, DiffusionPolicy
+from socnav_mj.eval.suites import DISTILL_LOSS_SEED_OFFSET, DISTILL_VAL_SEED_OFFSET
 from socnav_mj.pipeline.collect import OBS_KEYS, load_dataset, sha256_file
 from socnav_mj.pipeline.common import (
     ConfigMismatchError,
@@ -93,12 +106,18 @@ class DistillSpec:
     num_layers: int = DiffusionConfig.num_layers
     mirror: bool = False  # add every row reflected left <-> right (module docstring)
 
+    #: allowed values, checked at construction (hparams.validate_config, with the field types)
+    RULES: ClassVar[dict[str, Rule]] = {
+        "steps": COUNT, "batch": COUNT, "seed": at_least(0), "lr": LEARNING_RATE,
+        "betas": interval(0.0, 1.0, hi_open=True), "weight_decay": at_least(0), "warmup": at_least(0),
+        "ema_power": positive(), "ema_max": interval(0.0, 1.0, hi_open=True),
+        "checkpoint_every": COUNT, "log_every": COUNT,
+        "val_fraction": interval(0.0, 0.5, hi_open=True), "embed_dim": COUNT, "gat_heads": COUNT,
+        "gat_layers": COUNT, "hidden_dim": COUNT, "num_layers": COUNT,
+    }  # fmt: skip
+
     def __post_init__(self) -> None:
-        if self.steps < 1 or self.batch < 1:
-            raise ValueError(f"steps and batch must be >= 1, got steps={self.steps} batch={self.batch}")
-        if not 0.0 <= self.val_fraction < 0.5:
-            raise ValueError(f"val_fraction must be in [0, 0.5), got {self.val_fraction}")
-        object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
+        validate_config(self)  # also makes betas a tuple of floats
 
     def encoder_config(self) -> dict[str, Any]:
         return {"robot_dim": 5, "ped_dim": 4, "embed_dim": self.embed_dim, "heads": self.gat_heads,
@@ -211,7 +230,7 @@ def val_loss(policy: DiffusionPolicy, pool: Pool, seed: int, chunk: int = 1024) 
     """ε-MSE on the held-out rows with a fixed generator (same t, ε every time it is called)."""
     if pool.val_rows.numel() == 0:
         return None
-    gen = torch.Generator().manual_seed(seed + 7919)
+    gen = torch.Generator().manual_seed(seed + DISTILL_VAL_SEED_OFFSET)
     total, n = 0.0, 0
     for i in range(0, pool.val_rows.numel(), chunk):
         obs, act = _rows(pool, pool.val_rows[i:i + chunk])
@@ -312,7 +331,7 @@ def _distill(
                             weight_decay=spec.weight_decay)  # fmt: skip
     ema = EMA(policy) if spec.ema else None
     g_data = torch.Generator().manual_seed(spec.seed)
-    g_loss = torch.Generator().manual_seed(spec.seed + 1)
+    g_loss = torch.Generator().manual_seed(spec.seed + DISTILL_LOSS_SEED_OFFSET)
     step, wall_prev, window = 0, 0.0, [0.0, 0]
     history: list[list[float]] = []
     resumed_from = None
@@ -472,19 +491,23 @@ def _nan_none(v: float) -> float | None:
 # ---------------------------------------------------------------------------------- CLI
 def add_spec_args(p: Any) -> None:
     """Hyperparameter flags shared by distill and build-base."""
-    p.add_argument("--batch", type=int, default=DistillSpec.batch)
-    p.add_argument("--lr", type=float, default=DistillSpec.lr)
-    p.add_argument("--warmup", type=int, default=DistillSpec.warmup)
-    p.add_argument("--checkpoint-every", dest="checkpoint_minutes", type=float, default=5.0,
+    p.add_argument("--batch", type=positive_int, default=DistillSpec.batch)
+    p.add_argument("--lr", type=positive_float, default=DistillSpec.lr)
+    p.add_argument("--warmup", type=nonneg_int, default=DistillSpec.warmup)
+    p.add_argument("--checkpoint-every", dest="checkpoint_minutes", type=positive_float, default=5.0,
                    metavar="MINUTES", help="minutes of wall time between checkpoints (default 5)")
-    p.add_argument("--checkpoint-every-steps", dest="checkpoint_every", type=int,
+    p.add_argument("--checkpoint-every-steps", dest="checkpoint_every", type=positive_int,
                    default=DistillSpec.checkpoint_every, metavar="N",
                    help="also checkpoint (and log held-out losses) every N steps")
-    p.add_argument("--val-fraction", type=float, default=DistillSpec.val_fraction, help="held-out episodes")
-    p.add_argument("--hidden-dim", type=int, default=DistillSpec.hidden_dim,
+    p.add_argument("--val-fraction", type=float_in(0.0, 0.5, hi_open=True),
+                   default=DistillSpec.val_fraction, help="held-out episodes, in [0, 0.5)")
+    p.add_argument("--hidden-dim", type=positive_int, default=DistillSpec.hidden_dim,
                    help="denoiser MLP width (DiffusionConfig.hidden_dim)")
-    p.add_argument("--num-layers", type=int, default=DistillSpec.num_layers,
+    p.add_argument("--num-layers", type=positive_int, default=DistillSpec.num_layers,
                    help="denoiser hidden layers (DiffusionConfig.num_layers)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any other DistillSpec field with a TOML value, e.g. --set embed_dim=32 "
+                        "(applied after the flags above)")
     p.add_argument("--no-ema", action="store_true", help="save the raw weights instead of the EMA")
     p.add_argument("--mirror", action="store_true",
                    help="also train on every row reflected left <-> right (not in the paper; see distill.py)")
@@ -498,23 +521,26 @@ def register(sub: Any) -> None:
     p.add_argument("--data", action="append", required=True, metavar="FILE",
                    help="dataset from `socnav-mj collect`; repeat to pool several experts")
     p.add_argument("--out", required=True, help="final checkpoint (DiffusionPolicy.save)")
-    p.add_argument("--steps", type=int, required=True)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=positive_int, required=True)
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--run-dir", default=None, help="logs + resumable state (default runs/distill/<stem>)")
     p.add_argument("--resume", action="store_true")
     add_spec_args(p)
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    p.add_argument("--stop-after", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--threads", type=positive_int, default=1, help="torch CPU threads")
+    p.add_argument("--stop-after", type=positive_int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_distill)
 
 
 def spec_from_args(args: Any, steps: int, seed: int) -> DistillSpec:
-    return DistillSpec(steps=steps, batch=args.batch, seed=seed, lr=args.lr, warmup=args.warmup,
-                       ema=not args.no_ema, checkpoint_every=args.checkpoint_every,
-                       val_fraction=args.val_fraction, hidden_dim=args.hidden_dim,
-                       num_layers=args.num_layers, mirror=args.mirror)  # fmt: skip
+    """The spec of the flags, then `--set key=value` (checked against DistillSpec's fields)."""
+    flags = dict(steps=steps, batch=args.batch, seed=seed, lr=args.lr, warmup=args.warmup,
+                 ema=not args.no_ema, checkpoint_every=args.checkpoint_every,
+                 val_fraction=args.val_fraction, hidden_dim=args.hidden_dim,
+                 num_layers=args.num_layers, mirror=args.mirror)  # fmt: skip
+    sets = check_overrides(DistillSpec, parse_sets(getattr(args, "set", None) or []), "distill")
+    return DistillSpec(**(flags | sets))
 
 
 def spec_flags(args: Any) -> list[str]:
@@ -524,6 +550,7 @@ def spec_flags(args: Any) -> list[str]:
              "--checkpoint-every-steps", str(args.checkpoint_every),
              "--val-fraction", str(args.val_fraction)]  # fmt: skip
     flags += ["--no-ema"] * args.no_ema + ["--mirror"] * args.mirror
+    flags += [x for item in getattr(args, "set", None) or [] for x in ("--set", item)]
     for flag, value, default in (("--hidden-dim", args.hidden_dim, DistillSpec.hidden_dim),
                                  ("--num-layers", args.num_layers, DistillSpec.num_layers)):
         flags += [flag, str(value)] if value != default else []

@@ -334,5 +334,11 @@ def test_old_runs_resume_by_their_resolved_config(tmp_path: Path) -> None:
                    base=_tiny_base())
     resumed = settings(2, overrides=dict(TINY), preset="paper_box")
     assert adapt_seed(resumed, 0, run3, resume=True, progress=False, base=_tiny_base())["episodes"] == 2
-    # the agent of a recorded run is rebuilt from its recorded config, not from today's default
+    # the agent of a recorded run is rebuilt from its recorded config, not from today's default,
+    # also when the run predates a field (that one takes today's value)
     assert load_agent(run3, base=_tiny_base()).cfg.noise_bound == 3.0
+    cfg = json.loads((run3 / "config.json").read_text())
+    del cfg["method_config"]["actor_starts"]
+    (run3 / "config.json").write_text(json.dumps(cfg))
+    agent = load_agent(run3, base=_tiny_base())
+    assert (agent.cfg.noise_bound, agent.cfg.init_log_std, agent.cfg.actor_starts) == (3.0, -1.0986, 0)

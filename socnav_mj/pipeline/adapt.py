@@ -515,13 +515,24 @@ def load_agent(seed_dir: str | Path, base: Any = None) -> Adapter:
     config = json.loads((seed_dir / "config.json").read_text())
     settings = AdaptSettings(**config["settings"])
     spec = method_spec(settings.method)
-    # the recorded, resolved config: a default changed since the run (e.g. dsrl.toml's noise box)
-    # must not change the agent it rebuilds
-    cfg = spec.config_cls(**config["method_config"]) if "method_config" in config else \
-        settings.method_config()
+    cfg = _recorded_config(spec, settings, config.get("method_config"))
     agent = spec.make_agent(base if base is not None else load_base(settings.base), cfg, int(config["seed"]))
     agent.load_state_dict(load_checkpoint(seed_dir / "checkpoint.pt", CHECKPOINT_FORMAT)["agent"])
     return agent
+
+
+def _recorded_config(spec: MethodSpec, settings: AdaptSettings, recorded: dict[str, Any] | None) -> Any:
+    """The run's recorded, resolved config: a default changed since the run (e.g. dsrl.toml's noise
+    box) must not change the agent it rebuilds. Fields newer than the run take today's resolution
+    of its settings; fields since removed are dropped."""
+    if recorded is None:
+        return settings.method_config()
+    try:
+        return spec.config_cls(**recorded)
+    except TypeError:
+        known = {f.name for f in dataclasses.fields(spec.config_cls)}
+        return dataclasses.replace(settings.method_config(),
+                                   **{k: v for k, v in recorded.items() if k in known})
 
 
 def _progress(settings: AdaptSettings, seed: int, start: int, enabled: bool):

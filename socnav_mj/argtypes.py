@@ -61,7 +61,8 @@ def float_in(lo: float, hi: float, *, hi_open: bool = False) -> Callable[[str], 
         value = _float(text)
         if not (lo <= value and (value < hi if hi_open else value <= hi)):
             raise argparse.ArgumentTypeError(
-                f"must be in [{lo:g}, {hi:g}{')' if hi_open else ']'}, got {text!r}")
+                f"must be in [{lo:g}, {hi:g}{')' if hi_open else ']'}, got {text!r}"
+            )
         return value
 
     parse.__name__ = f"float_in_{lo:g}_{hi:g}"
@@ -69,15 +70,25 @@ def float_in(lo: float, hi: float, *, hi_open: bool = False) -> Callable[[str], 
 
 
 class Distinct(argparse.Action):
-    """`nargs="+"` values that must not repeat (`--seeds 0 0` would run seed 0 twice into one folder)."""
+    """`nargs="+"` values that must not repeat (`--seeds 0 0` would run seed 0 twice)."""
 
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
-                 values: Any, option_string: str | None = None) -> None:
-        items = list(values) if isinstance(values, Sequence) and not isinstance(values, str) else [values]
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
+        items = (
+            list(values)
+            if isinstance(values, Sequence) and not isinstance(values, str)
+            else [values]
+        )
         dups = sorted({v for v in items if items.count(v) > 1})
         if dups:
-            raise argparse.ArgumentError(self, f"values must be distinct, got {items} "
-                                               f"({', '.join(map(str, dups))} repeated)")
+            raise argparse.ArgumentError(
+                self, f"values must be distinct, got {items} ({', '.join(map(str, dups))} repeated)"
+            )
         setattr(namespace, self.dest, items)
 
 

@@ -150,7 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev = sub.add_parser("evaluate", help="evaluate reference or learned policies on fixed seeds")
     ev.add_argument("--task", default="Circle15")
     ev.add_argument("--policy", nargs="+", default=["orca"], help="orca, straight or base")
-    ev.add_argument("--episodes", type=positive_int, default=None, help="first N seeds of the suite")
+    ev.add_argument("--episodes", type=positive_int, default=None,
+                    help="first N seeds of the suite")
     ev.add_argument("--suite", default="test", help="test (seeds 1000..1499) or val (0..99)")
     ev.add_argument("--robot", default=None, help="holonomic or mecanum (default: the task's)")
     ev.add_argument("--dynamics", default=None, help="dynamics profile, e.g. heavy_payload+low_friction")
@@ -166,7 +167,8 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--dynamics", default=None)
     rd.add_argument("--base", default=None, help="base policy checkpoint for --policy base")
     rd.add_argument("--seed", type=nonneg_int, default=1000)
-    rd.add_argument("--size", type=positive_int, default=480, help="frame width and height in pixels")
+    rd.add_argument("--size", type=positive_int, default=480,
+                    help="frame width and height in pixels")
     rd.add_argument("--out", default="episode.mp4")
     rd.add_argument("--json", action="store_true")
     rd.set_defaults(func=cmd_render)

@@ -147,8 +147,8 @@ class DSRLConfig:
     log_std_max: float
     init_log_std: float | None  # bias of the actor's log-std head at initialisation (None: default init)
 
-    #: allowed values, checked when a config is built (hparams.validate_config); every other field is
-    #: only type-checked (max_grad_norm <= 0 disables clipping)
+    #: allowed values, checked when a config is built (hparams.validate_config); every other
+    #: field is only type-checked (max_grad_norm <= 0 disables clipping)
     RULES: ClassVar[dict[str, Rule]] = {
         "gamma": DISCOUNT, "tau": POLYAK, "batch_size": COUNT, "actor_lr": LEARNING_RATE,
         "critic_lr": LEARNING_RATE, "noise_critic_lr": LEARNING_RATE, "alpha_lr": LEARNING_RATE,
@@ -162,7 +162,8 @@ class DSRLConfig:
     CROSS_RULES: ClassVar[tuple[tuple[str, str, str], ...]] = (
         ("buffer_size", ">=", "batch_size"), ("log_std_max", ">", "log_std_min"))
     #: `init_log_std = "auto"` follows the noise box (baselines/dsrl.toml says why)
-    AUTO: ClassVar[dict[str, Any]] = {"init_log_std": lambda cfg: auto_init_log_std(cfg.noise_bound)}
+    AUTO: ClassVar[dict[str, Any]] = {
+        "init_log_std": lambda cfg: auto_init_log_std(cfg.noise_bound)}
 
     def __post_init__(self) -> None:
         validate_config(self)
@@ -171,16 +172,17 @@ class DSRLConfig:
                              "(SACCore.update steps the actor on every call)")
 
     @classmethod
-    def from_toml(cls, name: str = "dsrl", preset: str | None = None, **overrides: Any) -> DSRLConfig:
+    def from_toml(cls, name: str = "dsrl", preset: str | None = None,
+                  **overrides: Any) -> DSRLConfig:
         """baselines/<name>.toml, then its `[presets.<preset>]`, then `overrides`, all checked; an
         "auto" init_log_std is derived from the resulting noise_bound."""
         return build_config(cls, name, overrides, preset)
 
 
 def auto_init_log_std(noise_bound: float) -> float:
-    """-log(b), rounded to 4 decimals: w = b tanh(u) with u ~ N(~0, 1/b^2) starts ~N(0, I), i.e. at the
-    base. The rounding keeps the literal -1.0986 (b = 3) that runs recorded before "auto" existed, so
-    they resolve to the same config; +0.0 turns -0.0 (b = 1) into 0.0."""
+    """-log(b), rounded to 4 decimals: w = b tanh(u) with u ~ N(~0, 1/b^2) starts ~N(0, I), i.e. at
+    the base. The rounding keeps the literal -1.0986 (b = 3) that runs recorded before "auto"
+    existed, so they resolve to the same config; +0.0 turns -0.0 (b = 1) into 0.0."""
     return round(-math.log(noise_bound), 4) + 0.0
 
 

@@ -47,8 +47,9 @@ def load_hparams(name: str, allowed: Iterable[str] | None = None) -> dict[str, A
     """Read `baselines/<name>.toml` into a flat dict.
 
     Keys are checked against `allowed`, or for the TOML of a registered method against its config
-    dataclass. The `[presets.*]` tables are left out (see `load_presets`). Raises ValueError naming the file for a missing file, a TOML syntax error,
-    unknown keys or (for a known schema) missing keys.
+    dataclass. The `[presets.*]` tables are left out (see `load_presets`). Raises ValueError naming
+    the file for a missing file, a TOML syntax error, unknown keys or (for a known schema) missing
+    keys. Values are checked when a config is built from them (`build_config`).
     """
     path = baselines_dir() / f"{name}.toml"
     try:
@@ -71,10 +72,10 @@ def load_hparams(name: str, allowed: Iterable[str] | None = None) -> dict[str, A
     return hp
 
 
-# ---------------------------------------------------------------------------------------------------------
+# --------------------------------------------------------------------------------------------------
 # presets, `--set` overrides, and the declarative type / range checks of the config dataclasses
-# ---------------------------------------------------------------------------------------------------------
-PRESETS_TABLE = "presets"  # `[presets.<name>]` tables in baselines/<name>.toml: named sets of values
+# --------------------------------------------------------------------------------------------------
+PRESETS_TABLE = "presets"  # `[presets.<name>]` tables of baselines/<name>.toml: named value sets
 
 
 class HParamValueError(HParamError):
@@ -89,9 +90,9 @@ class HParamValueError(HParamError):
 class Rule:
     """The allowed values of one config field, as data (so a table of rules is the whole check).
 
-    Numbers must lie in the interval [lo, hi] (open ends where `lo_open` / `hi_open`; None: no bound);
-    a list's every element must; a string must be one of `choices` (when given); `nonempty` lists need
-    an element. A float must be finite in any case.
+    Numbers must lie in the interval [lo, hi] (open ends where `lo_open` / `hi_open`; None: no
+    bound); so must every element of a list; a string must be one of `choices` (when given);
+    `nonempty` lists need an element. A float must be finite in any case.
     """
 
     lo: float | None = None
@@ -121,7 +122,7 @@ class Rule:
         return " or ".join(parts) if parts else "any value"
 
     def check(self, key: str, value: Any) -> None:
-        """Raise HParamValueError naming `key`, `value` and the allowed range if `value` breaks the rule."""
+        """Raise HParamValueError naming `key`, `value` and the allowed range if the rule fails."""
         items = value if isinstance(value, list | tuple) else [value]
         ok = not (self.nonempty and isinstance(value, list | tuple) and not value)
         for v in items:
@@ -132,7 +133,8 @@ class Rule:
         if not ok:
             must = f"must be {self.describe()}"
             if isinstance(value, list | tuple):
-                must = f"must be a {'non-empty ' if self.nonempty else ''}list, every element {self.describe()}"
+                kind = "non-empty list" if self.nonempty else "list"
+                must = f"must be a {kind}, every element {self.describe()}"
             raise HParamValueError(key, f"{key} = {value!r} is not allowed: {must}")
 
 
@@ -223,19 +225,19 @@ def coerce(key: str, value: Any, hint: Any) -> Any:
 
 
 def validate_config(cfg: Any) -> None:
-    """Type- and range-check every field of the dataclass `cfg` in place (call from `__post_init__`).
+    """Type- and range-check every field of the dataclass `cfg` in place (from `__post_init__`).
 
-    Per field, in declaration order: an "auto" value of a field listed in the class's `AUTO` table is
-    replaced by `AUTO[field](cfg)` (earlier fields are already checked then); the value is coerced to
-    its annotation (`coerce`); a float must be finite; the class's `RULES[field]` must hold. Then each
-    `(a, op, b)` of `CROSS_RULES` (op ">=" or ">") must hold between two fields.
+    Per field, in declaration order: an "auto" value of a field listed in the class's `AUTO` table
+    is replaced by `AUTO[field](cfg)` (earlier fields are already checked then); the value is
+    coerced to its annotation (`coerce`); a float must be finite; `RULES[field]` must hold. Then
+    each `(a, op, b)` of `CROSS_RULES` (op ">=" or ">") must hold between two fields.
     """
     cls = type(cfg)
     hints = typing.get_type_hints(cls)
     rules: Mapping[str, Rule] = getattr(cls, "RULES", {})
     auto: Mapping[str, Any] = getattr(cls, "AUTO", {})
     names = [f.name for f in dataclasses.fields(cls)]
-    assert set(rules) <= set(names) and set(auto) <= set(names), f"{cls.__name__}: rule for no field"
+    assert set(rules) | set(auto) <= set(names), f"{cls.__name__}: a rule for no field"
     for name in names:
         value = getattr(cfg, name)
         if name in auto and value == "auto":
@@ -253,9 +255,10 @@ def validate_config(cfg: Any) -> None:
 
 
 def parse_set(text: str) -> tuple[str, Any]:
-    """`key=value` -> (key, value), the value read as TOML: `hidden=[64, 64]`, `utd=0.5`, `autotune=false`,
-    `update_order="sac_core"`. A bare word that is not TOML is taken as a string (`update_order=sac_core`);
-    the config's type check then refuses it where a number is expected (`utd=abc`)."""
+    """`key=value` -> (key, value), the value read as TOML: `hidden=[64, 64]`, `utd=0.5`,
+    `autotune=false`, `update_order="sac_core"`. A bare word that is not TOML is taken as a string
+    (`update_order=sac_core`); the config's type check then refuses it where a number is expected
+    (`utd=abc`)."""
     key, sep, raw = text.partition("=")
     key, raw = key.strip(), raw.strip()
     if not sep or not key:
@@ -274,13 +277,14 @@ def parse_sets(items: Iterable[str] | Mapping[str, Any]) -> dict[str, Any]:
 
 
 def check_overrides(cls: type, overrides: Mapping[str, Any], label: str) -> dict[str, Any]:
-    """Keys must be fields of the config dataclass `cls` and values of the field's type (coerced)."""
+    """Keys must be fields of the config dataclass `cls`, values of the field's type (coerced)."""
     hints = typing.get_type_hints(cls)
     fields = sorted(f.name for f in dataclasses.fields(cls))
     out = {}
     for key, value in overrides.items():
         if key not in hints or key not in fields:
-            raise HParamValueError(key, f"unknown {label} hyperparameter {key!r} (allowed: {fields})")
+            raise HParamValueError(
+                key, f"unknown {label} hyperparameter {key!r} (allowed: {fields})")
         out[key] = value if value == "auto" and key in getattr(cls, "AUTO", {}) else coerce(
             key, value, hints[key])
     return out
@@ -300,7 +304,7 @@ def load_presets(name: str) -> dict[str, dict[str, Any]]:
 
 def build_config(cls: type, toml: str, overrides: Mapping[str, Any] | None = None,
                  preset: str | None = None, *, label: str | None = None) -> Any:
-    """`cls` from `baselines/<toml>.toml`, then the values of `[presets.<preset>]`, then `overrides`.
+    """`cls` from `baselines/<toml>.toml`, then the values of `[presets.<preset>]`, then overrides.
 
     Every key is checked against the fields of `cls` and every value's type and range by the class's
     `validate_config`; an error says where the bad value came from (the file, the preset or --set).

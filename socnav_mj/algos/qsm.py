@@ -83,8 +83,8 @@ class QSMConfig:
     separate_critic_encoders: bool
     penultimate_norm: bool
 
-    #: allowed values, checked when a config is built (hparams.validate_config); every other field is
-    #: only type-checked (warmup_policy is checked by the loop)
+    #: allowed values, checked when a config is built (hparams.validate_config); every other
+    #: field is only type-checked (the loop checks warmup_policy)
     RULES: ClassVar[dict[str, Rule]] = {
         "gamma": DISCOUNT, "tau": POLYAK, "batch_size": COUNT, "actor_lr": LEARNING_RATE,
         "critic_lr": LEARNING_RATE, "actor_lr_decay_steps": at_least(0), "m_q": positive(),

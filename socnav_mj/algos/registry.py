@@ -40,10 +40,11 @@ class Method:
 
     def __post_init__(self) -> None:
         if self.learns_from not in LEARNS_FROM:
-            raise ValueError(f"method {self.name!r}: learns_from must be one of {LEARNS_FROM}, "
-                             f"got {self.learns_from!r}")
+            raise ValueError(f"method {self.name!r}: learns_from must be one of "
+                             f"{LEARNS_FROM}, got {self.learns_from!r}")
         if self.role not in ROLES:
-            raise ValueError(f"method {self.name!r}: role must be one of {ROLES}, got {self.role!r}")
+            raise ValueError(f"method {self.name!r}: role must be one of {ROLES}, "
+                             f"got {self.role!r}")
 
     def config_cls(self) -> type:
         return _load(self.config)
@@ -51,8 +52,9 @@ class Method:
     def agent_cls(self) -> type:
         return _load(self.agent)
 
-    def make_config(self, overrides: dict[str, Any] | None = None, preset: str | None = None) -> Any:
-        """The checked config: baselines/<toml>.toml, then `[presets.<preset>]`, then `overrides`."""
+    def make_config(self, overrides: dict[str, Any] | None = None,
+                    preset: str | None = None) -> Any:
+        """The checked config: baselines/<toml>.toml, `[presets.<preset>]`, then `overrides`."""
         return build_config(self.config_cls(), self.toml, overrides, preset, label=self.name)
 
     def make_agent(self, cfg: Any, seed: int, base: Any = None, **kw: Any) -> Any:
@@ -71,6 +73,12 @@ METHODS: dict[str, Method] = {
         Method("qsm", "socnav_mj.algos.qsm:QSMConfig", "socnav_mj.algos.qsm:QSMAgent", "qsm",
                learns_from="replay", role="expert"),
         Method("dsrl", "socnav_mj.algos.dsrl:DSRLConfig", "socnav_mj.algos.dsrl:DSRLAgent", "dsrl",
+               learns_from="replay", role="adaptation", needs_base=True),
+        Method("residual", "socnav_mj.algos.residual:ResidualConfig",
+               "socnav_mj.algos.residual:ResidualAgent", "residual",
+               learns_from="replay", role="adaptation", needs_base=True),
+        Method("policy_decorator", "socnav_mj.algos.policy_decorator:PolicyDecoratorConfig",
+               "socnav_mj.algos.policy_decorator:PolicyDecoratorAgent", "policy_decorator",
                learns_from="replay", role="adaptation", needs_base=True),
     )
 }

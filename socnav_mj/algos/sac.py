@@ -69,15 +69,16 @@ class SACConfig:
     log_std_max: float
     action_scale: float
 
-    #: allowed values, checked when a config is built (hparams.validate_config); every other field is
-    #: only type-checked (max_grad_norm <= 0 disables clipping; warmup_policy is checked by the loop)
+    #: allowed values, checked when a config is built (hparams.validate_config); every other
+    #: field is only type-checked (max_grad_norm <= 0 disables clipping; the loop checks
+    #: warmup_policy)
     RULES: ClassVar[dict[str, Rule]] = {
         "gamma": DISCOUNT, "tau": POLYAK, "batch_size": COUNT, "actor_lr": LEARNING_RATE,
         "critic_lr": LEARNING_RATE, "alpha_lr": LEARNING_RATE, "init_alpha": positive(),
         "target_entropy": one_of("auto"), "buffer_size": COUNT, "learning_starts": at_least(0),
         "train_freq": COUNT, "gradient_steps": COUNT, "total_episodes": COUNT,
-        "progress_shaping": at_least(0), "embed_dim": COUNT, "gat_heads": COUNT, "gat_layers": COUNT,
-        "hidden": WIDTHS, "action_scale": positive(),
+        "progress_shaping": at_least(0), "embed_dim": COUNT, "gat_heads": COUNT,
+        "gat_layers": COUNT, "hidden": WIDTHS, "action_scale": positive(),
     }  # fmt: skip
     CROSS_RULES: ClassVar[tuple[tuple[str, str, str], ...]] = (
         ("buffer_size", ">=", "batch_size"), ("log_std_max", ">", "log_std_min"))

@@ -9,16 +9,17 @@ All seed formulas live here, so their disjointness is checked in one place
 (tests/test_config_overrides.py). The numbers are frozen: resuming a run and reproducing a
 committed result replay exactly these seeds.
 
-| namespace            | formula                                        | stated range               | kind |
-|----------------------|------------------------------------------------|----------------------------|------|
-| val                  | 0..99                                          |                            | case |
-| test                 | 1000..1499                                     |                            | case |
-| pretrain episodes    | 2000 + 1_000_000 * seed + k                    | seed 0..998, k < 1_000_000 | case |
-| adapt episodes       | 2000 + 100_000 * seed + k                      | seed 0..9_998, k < 100_000 | case |
-| collect episodes     | 1_000_000_000 + 1_000_000 * seed + k           | seed 0..3_293, k < 1e6     | case |
-| base noise (adapt)   | torch Generator(1_000_000_007 + env seed)      | an adapt episode seed      | noise|
-| pretrain evaluation  | agent Generator(12345) during a val evaluation | -                          | noise|
-| distill              | batches: seed, DDPM draws: seed + 1, val loss: seed + 7919, split: seed | -  | torch|
+| namespace             | formula                                | stated range            | kind  |
+|-----------------------|----------------------------------------|-------------------------|-------|
+| val                   | 0..99                                  |                         | case  |
+| test                  | 1000..1499                             |                         | case  |
+| pretrain episodes     | 2000 + 1_000_000 * seed + k            | seed <= 998, k < 1e6    | case  |
+| adapt episodes        | 2000 + 100_000 * seed + k              | seed <= 9998, k < 1e5   | case  |
+| collect episodes      | 1_000_000_000 + 1_000_000 * seed + k   | seed <= 3293, k < 1e6   | case  |
+| base noise (adapt)    | Generator(1_000_000_007 + env seed)    | adapt episode seeds     | noise |
+| pretrain evaluation   | agent Generator(12345) in a val run    | -                       | noise |
+| distill               | batches seed, DDPM draws seed + 1,     | -                       | torch |
+|                       | val loss seed + 7919, split seed       |                         |       |
 
 "case" seeds pick scenarios (`env.reset(seed=...)`); "noise" and "torch" seeds seed a sampler and
 never reach an env, so they may coincide numerically with case seeds without any effect.
@@ -37,13 +38,14 @@ TRAIN_SEED_OFFSET = 2000
 
 PRETRAIN_SEED_STRIDE = 1_000_000  # episodes per pretrain run seed
 PRETRAIN_MAX_SEED = 998  # the largest run seed whose block stays below the collect block
-ADAPT_SEED_STRIDE = 100_000  # episodes per adapt run seed before the seed ranges would overlap
+ADAPT_SEED_STRIDE = 100_000  # episodes per adapt run seed
 ADAPT_MAX_SEED = 9_998  # the largest run seed whose block stays below the collect block
 COLLECT_SEED_OFFSET = 1_000_000_000
 COLLECT_SEED_STRIDE = 1_000_000
-COLLECT_MAX_SEED = (2**32 - 1 - COLLECT_SEED_OFFSET) // COLLECT_SEED_STRIDE - 1  # numpy's 32-bit seeds
-BASE_NOISE_OFFSET = 1_000_000_007  # base reference noise stream: Generator(BASE_NOISE_OFFSET + env seed)
-PRETRAIN_EVAL_GENERATOR_SEED = 12345  # QSM's DDPM chain is stochastic even for "deterministic" actions
+# the largest collect seed whose block stays within numpy's 32-bit seeds
+COLLECT_MAX_SEED = (2**32 - 1 - COLLECT_SEED_OFFSET) // COLLECT_SEED_STRIDE - 1
+BASE_NOISE_OFFSET = 1_000_000_007  # the unsteered base's noise: Generator(offset + env seed)
+PRETRAIN_EVAL_GENERATOR_SEED = 12345  # QSM's DDPM chain samples even for deterministic actions
 DISTILL_LOSS_SEED_OFFSET = 1  # DDPM t / noise draws of the training loss: Generator(seed + 1)
 DISTILL_VAL_SEED_OFFSET = 7919  # fixed t / noise of the held-out loss: Generator(seed + 7919)
 
@@ -58,7 +60,8 @@ def _block(name: str, offset: int, stride: int, max_seed: int, seed: int, episod
 
 def pretrain_episode_seed(seed: int, episode: int) -> int:
     """Case seed of training episode `episode` (0-based) of pretrain run seed `seed`."""
-    return _block("pretrain", TRAIN_SEED_OFFSET, PRETRAIN_SEED_STRIDE, PRETRAIN_MAX_SEED, seed, episode)
+    return _block("pretrain", TRAIN_SEED_OFFSET, PRETRAIN_SEED_STRIDE, PRETRAIN_MAX_SEED, seed,
+                  episode)
 
 
 def adapt_episode_seed(seed: int, episode: int) -> int:
@@ -68,7 +71,8 @@ def adapt_episode_seed(seed: int, episode: int) -> int:
 
 def collect_episode_seed(seed: int, episode: int) -> int:
     """Case seed of collection episode `episode` (0-based) under collect seed `seed`."""
-    return _block("collect", COLLECT_SEED_OFFSET, COLLECT_SEED_STRIDE, COLLECT_MAX_SEED, seed, episode)
+    return _block("collect", COLLECT_SEED_OFFSET, COLLECT_SEED_STRIDE, COLLECT_MAX_SEED, seed,
+                  episode)
 
 
 def base_noise_seed(env_seed: int) -> int:

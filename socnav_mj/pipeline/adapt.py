@@ -14,8 +14,8 @@ Why it looks like this:
   episodes as the adapted run. It costs one extra rollout without updates (~5 % of a DSRL episode).
 - Warm-up episodes (the first `learning_starts` steps) play the unsteered base with the reference's
   noise stream, so they are identical to their base episodes (common random numbers).
-- Episode seeds: `TRAIN_SEED_OFFSET + 100_000 * seed + episode` (>= 2000; socnav_mj.eval.suites holds
-  every seed namespace), disjoint from the test
+- Episode seeds: `TRAIN_SEED_OFFSET + 100_000 * seed + episode` (>= 2000; socnav_mj.eval.suites
+  holds every seed namespace), disjoint from the test
   (1000..1499) and validation (0..99) suites.
 - Update schedule: "step" runs `utd` gradient steps after every env step once `learning_starts`
   transitions are stored (Algorithm 1 interleaved); "episode" runs steps x utd of them after each
@@ -28,8 +28,9 @@ Why it looks like this:
 - The base's checksum is asserted at every checkpoint and at the end.
 - `--method` picks an adaptation method of socnav_mj.algos.registry (residual RL, Policy Decorator,
   DPPO plug in there); this loop feeds replay minibatches, so a method that learns from rollouts is
-  refused by name. Its config is baselines/<method>.toml, then `--preset NAME`, then `--set key=value`;
-  the resolved config is recorded and compared on resume (not the spelling of the flags).
+  refused by name. Its config is baselines/<method>.toml, then `--preset NAME`, then
+  `--set key=value`; the resolved config is recorded and compared on resume (not the spelling of
+  the flags).
 """
 
 from __future__ import annotations
@@ -112,7 +113,7 @@ class Adapter(Protocol):
 
 @dataclass(frozen=True)
 class MethodSpec:
-    """How to build a method: its config (baselines/<name>.toml, a preset, overrides) and its agent."""
+    """How to build a method: its config (TOML, a preset, overrides) and its agent."""
 
     make_config: Callable[..., Any]  # (overrides, preset=None) -> checked config
     make_agent: Callable[[Any, Any, int], Adapter]  # (base, config, seed) -> agent
@@ -191,8 +192,9 @@ class AdaptSettings:
         return d
 
 
-#: settings that only spell the method config: a resume compares the resolved config, so a run made
-#: with `--set noise_bound=1.0 --set init_log_std=0.0` resumes under the default that resolves the same
+#: settings that only spell the method config: a resume compares the resolved config, so a run
+#: made with `--set noise_bound=1.0 --set init_log_std=0.0` resumes under the default that
+#: resolves to the same config
 RESOLVED_IN_METHOD_CONFIG = ("update_schedule", "overrides", "preset")
 
 
@@ -232,6 +234,7 @@ class _Loop:
         self.episode_diag: list[dict[str, float]] = []
         self.noise_norms: list[float] = []
         self.warmup_generator: torch.Generator | None = None  # set per episode by the caller
+        self.step_extras: dict[str, np.ndarray] = {}  # the agent's replay extras for this step
 
     @property
     def learning(self) -> bool:
@@ -239,7 +242,12 @@ class _Loop:
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         t0 = time.perf_counter()
-        if self.total_steps < self.cfg.learning_starts:
+        warmup = self.total_steps < self.cfg.learning_starts
+        if hasattr(self.agent, "act_with_extras"):  # acts (the base alone in warm-up) and says
+            # what the replay stores with the step (residual RL: the base action)
+            action, self.step_extras = self.agent.act_with_extras(
+                obs, self.warmup_generator if warmup else None)
+        elif warmup:
             action = self.agent.act_base(obs, self.warmup_generator)  # warm-up: the unsteered base
         elif hasattr(self.agent, "act_with_noise"):
             action, w = self.agent.act_with_noise(obs)
@@ -262,7 +270,7 @@ class _Loop:
         self.timers["update_s"] += time.perf_counter() - t0
 
     def on_step(self, obs, action, reward, next_obs, terminated) -> None:
-        self.replay.add(obs, action, reward, next_obs, terminated)
+        self.replay.add(obs, action, reward, next_obs, terminated, **self.step_extras)
         self.total_steps += 1
         if self.cfg.update_schedule == "step":
             self.run_updates(self.cfg.utd)
@@ -384,7 +392,8 @@ def adapt_seed(
     agent = spec.make_agent(base, cfg, seed)
     env = _make_env(settings)
     n_slots = env.unwrapped.task.num_slots
-    replay = ReplayBuffer(cfg.buffer_size, n_slots, action_dim=int(env.action_space.shape[0]))
+    replay = ReplayBuffer(cfg.buffer_size, n_slots, action_dim=int(env.action_space.shape[0]),
+                          extra_dims=getattr(agent, "replay_extras", None))
     loop = _Loop(agent, replay, seed)
     ckpt_path = run_dir / "checkpoint.pt"
     config = {
@@ -521,7 +530,8 @@ def load_agent(seed_dir: str | Path, base: Any = None) -> Adapter:
     return agent
 
 
-def _recorded_config(spec: MethodSpec, settings: AdaptSettings, recorded: dict[str, Any] | None) -> Any:
+def _recorded_config(spec: MethodSpec, settings: AdaptSettings,
+                     recorded: dict[str, Any] | None) -> Any:
     """The run's recorded, resolved config: a default changed since the run (e.g. dsrl.toml's noise
     box) must not change the agent it rebuilds. Fields newer than the run take today's resolution
     of its settings; fields since removed are dropped."""
@@ -701,7 +711,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    metavar="MINUTES", help="minutes of wall time between checkpoints (default 5)")
     p.add_argument("--checkpoint-every-episodes", type=nonneg_int, default=0, metavar="N",
                    help="also checkpoint every N episodes (0: off)")
-    p.add_argument("--threads", type=positive_int, default=1, help="torch threads (1: reproducible)")
+    p.add_argument("--threads", type=positive_int, default=1,
+                   help="torch threads (1: reproducible)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_adapt)

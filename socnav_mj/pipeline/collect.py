@@ -724,9 +724,12 @@ def register(sub: Any) -> None:
     p.add_argument("--episodes", type=positive_int, required=True,
                    help="episodes per expert (paper: 5000)")
     p.add_argument("--out", required=True, help="dataset file (.npz)")
-    p.add_argument("--seed", type=nonneg_int, default=0, help="picks the block of training case seeds")
-    p.add_argument("--envs", type=positive_int, default=8, help="lock-stepped envs (batched expert calls)")
-    p.add_argument("--shard-size", type=positive_int, default=64, help="episodes per resumable shard")
+    p.add_argument("--seed", type=nonneg_int, default=0,
+                   help="picks the block of training case seeds")
+    p.add_argument("--envs", type=positive_int, default=8,
+                   help="lock-stepped envs (batched expert calls)")
+    p.add_argument("--shard-size", type=positive_int, default=64,
+                   help="episodes per resumable shard")
     p.add_argument("--num-pedestrians", type=nonneg_int, default=None,
                    help="task override (smoke tests)")
     p.add_argument("--force", action="store_true", help="overwrite --out / discard mismatched shards")

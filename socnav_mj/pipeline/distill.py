@@ -506,8 +506,8 @@ def add_spec_args(p: Any) -> None:
     p.add_argument("--num-layers", type=positive_int, default=DistillSpec.num_layers,
                    help="denoiser hidden layers (DiffusionConfig.num_layers)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override any other DistillSpec field with a TOML value, e.g. --set embed_dim=32 "
-                        "(applied after the flags above)")
+                   help="override any other DistillSpec field with a TOML value, e.g. "
+                        "--set embed_dim=32 (applied after the flags above)")
     p.add_argument("--no-ema", action="store_true", help="save the raw weights instead of the EMA")
     p.add_argument("--mirror", action="store_true",
                    help="also train on every row reflected left <-> right (not in the paper; see distill.py)")

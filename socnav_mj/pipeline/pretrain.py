@@ -93,7 +93,7 @@ EVAL_COLS = (
     "env_steps", "episodes", "updates", "wall_s", "success_rate", "collision_rate",
     "timeout_rate", "nav_time", "return", "discounted_return", "eval_s",
 )  # fmt: skip
-EVAL_GENERATOR_SEED = PRETRAIN_EVAL_GENERATOR_SEED  # QSM's DDPM chain is stochastic even when deterministic
+EVAL_GENERATOR_SEED = PRETRAIN_EVAL_GENERATOR_SEED  # QSM's DDPM chain samples even when deterministic
 
 
 def progress_cols(algo: str) -> tuple[str, ...]:
@@ -131,8 +131,8 @@ def parse_overrides(algo: str, items: Sequence[str] | Mapping[str, Any]) -> dict
     """`["key=value", ...]` (`--set`, TOML values; bare words are strings) -> checked dict.
 
     Keys must be fields of the algorithm's config and values of the field's type (an int is taken
-    for a float), so a typo cannot silently do nothing (hparams.parse_set / check_overrides, shared by
-    every command). Ranges are checked when the config is built (`make_config`).
+    for a float), so a typo cannot silently do nothing (hparams.parse_set / check_overrides, shared
+    by every command). Ranges are checked when the config is built (`make_config`).
     """
     if algo not in ALGOS:
         raise PipelineError(f"unknown algo {algo!r}; choose one of {sorted(ALGOS)}")
@@ -201,7 +201,7 @@ class RunSpec:
     eval_episodes: int = 50  # first E seeds of suite_seeds("val")
     checkpoint_every_s: float = 300.0  # wall seconds between checkpoints (does not change results)
     overrides: dict[str, Any] = field(default_factory=dict)
-    preset: str | None = None  # a [presets.<name>] table of baselines/<algo>.toml, applied before overrides
+    preset: str | None = None  # [presets.<name>] of baselines/<algo>.toml, applied before overrides
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:

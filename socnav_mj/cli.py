@@ -140,6 +140,7 @@ PIPELINE_COMMANDS: list[str] = [
     "socnav_mj.pipeline.distill",
     "socnav_mj.pipeline.build_base",
     "socnav_mj.pipeline.adapt",
+    "socnav_mj.pipeline.compare",
 ]
 
 

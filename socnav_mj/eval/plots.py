@@ -222,3 +222,68 @@ def plot_base_comparison(
     fig.suptitle(f"DSRL {METRICS[metric]['label']} by base policy{sep}(solid: adapted, dashed: base unsteered)",
                  fontsize=10)
     return _save(fig, out)
+
+
+METHOD_COLORS = {"dsrl": DSRL_COLOR, "residual": "#1f77b4", "policy_decorator": "#2ca02c",
+                 "dppo": "#9467bd"}
+METHOD_LABELS = {"dsrl": "DSRL", "residual": "residual RL", "policy_decorator": "Policy Decorator",
+                 "dppo": "DPPO"}
+
+
+def plot_method_comparison(
+    analyses: Mapping[str, Mapping[str, Mapping[str, Any]]],
+    out: str | Path,
+    tasks: Sequence[str] | None = None,
+    metrics: Sequence[str] = ("success_rate", "nav_time", "return"),
+    formats: Sequence[str] = ("png", "pdf"),
+) -> list[Path]:
+    """Paper Fig. per_eval_sim: rows Δ metric, columns tasks, one line per method (mean +- std band).
+
+    `analyses[method][task]` is an `analyse_run` result; a method missing on a task is left out of
+    that panel (its legend entry says how many seeds each method has). Written once per format
+    (`out` with its suffix replaced); returns the paths.
+    """
+    methods = list(analyses)
+    tasks = list(tasks) if tasks is not None else list(dict.fromkeys(
+        t for m in methods for t in analyses[m]))
+    fallback = ("#ff7f0e", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
+    colors = {m: METHOD_COLORS.get(m, fallback[i % len(fallback)]) for i, m in enumerate(methods)}
+    fig, axes = plt.subplots(len(metrics), len(tasks), figsize=(max(3.2 * len(tasks), 4.5),
+                             2.3 * len(metrics)), squeeze=False, sharex="col")
+    for j, task in enumerate(tasks):
+        for i, metric in enumerate(metrics):
+            ax = axes[i][j]
+            ax.axhline(0.0, color="0.3", lw=0.8, ls="--")
+            for m in methods:
+                r = analyses[m].get(task)
+                if not r or "diff" not in r or not r.get("episodes"):
+                    continue
+                x = np.asarray(r["episodes"], float)
+                mean = np.asarray(r["diff"][metric]["mean"], float)[: len(x)]  # None -> NaN
+                std = np.asarray(r["diff"][metric]["std"], float)[: len(x)]
+                ax.plot(x, mean, color=colors[m], lw=1.5, marker="o" if len(x) < 12 else None, ms=3,
+                        label=f"{METHOD_LABELS.get(m, m)} ({r['n_seeds']} seeds)")
+                ax.fill_between(x, mean - std, mean + std, color=colors[m], alpha=0.18, lw=0)
+            if i == 0:
+                ax.set_title(task, fontsize=9)
+                if ax.get_legend_handles_labels()[0]:
+                    ax.legend(fontsize=6, loc="best")
+            if j == 0:
+                ax.set_ylabel(f"Δ {METRICS[metric]['label']}", fontsize=8)
+            if i == len(metrics) - 1:
+                window = next((analyses[m][task]["window"] for m in methods if task in analyses[m]), "?")
+                ax.set_xlabel(f"episode (mean over {window})", fontsize=8)
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+    sep = "\n" if len(tasks) < 3 else " "  # narrow figures: two title lines, not off the edges
+    fig.suptitle(f"Difference from the base diffusion policy per method{sep}(0 = base; band: ±1 std "
+                 "over seeds)", fontsize=10)
+    fig.tight_layout()
+    paths = []
+    for fmt in formats:
+        path = Path(out).with_suffix(f".{fmt}")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=120)
+        paths.append(path)
+    plt.close(fig)
+    return paths

@@ -1,0 +1,236 @@
+"""`socnav-mj compare`: a tiny real grid (run, skip, resume), the orderings on hand-made logs, refusals."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from socnav_mj.cli import main as cli_main
+from socnav_mj.diffusion import DiffusionConfig, DiffusionPolicy
+from socnav_mj.nets import GraphEncoder
+from socnav_mj.pipeline import adapt as adapt_mod
+from socnav_mj.pipeline import compare as cmp
+from socnav_mj.pipeline.adapt import AdaptSettings, adapt_seed
+
+TASK = "Corridor5KeepRight"
+TINY = {"learning_starts": 30, "batch_size": 16, "hidden": [16, 16], "embed_dim": 8}  # as test_adapt
+SETS = [x for k, v in TINY.items() for x in ("--set", f"dsrl.{k}={v}".replace(" ", ""))]
+
+
+def tiny_base(path: Path) -> None:
+    """The toy base of tests/test_adapt.py (seconds per run instead of the shipped base's minutes)."""
+    torch.manual_seed(0)
+    enc = {"robot_dim": 5, "ped_dim": 4, "embed_dim": 8, "heads": 2, "num_layers": 1}
+    DiffusionPolicy(GraphEncoder(**enc), 16, DiffusionConfig(hidden_dim=32), encoder_config=enc).save(path)
+
+
+def n_rows(path: Path) -> int:
+    with open(path, newline="") as f:
+        return sum(1 for _ in csv.DictReader(f))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# a real tiny grid
+# ---------------------------------------------------------------------------------------------------------
+def test_grid_runs_resumes_and_then_skips(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    base = tmp_path / "base.pt"
+    tiny_base(base)
+    out = tmp_path / "grid"
+    seed1 = out / "dsrl" / TASK / "seed_1"
+    # seed 1 was interrupted: checkpoint after episode 2, a third row logged after it
+    settings = AdaptSettings(task=TASK, method="dsrl", base=str(base), robot="holonomic", episodes=4,
+                             overrides=dict(TINY), checkpoint_every=2, traj_window=2)
+    with pytest.raises(adapt_mod._SimulatedCrash):
+        adapt_seed(settings, 1, seed1, progress=False, crash_after=3)
+    assert n_rows(seed1 / "episodes.csv") == 3
+    assert cmp.run_state(seed1, 4) == "resume"
+    argv = ["compare", "--methods", "dsrl", "--tasks", TASK, "--seeds", "0", "1", "--episodes", "4",
+            "--window", "2", "--robot", "holonomic", "--base", str(base), "--out", str(out),
+            "--jobs", "2", "--no-progress", "--json", *SETS]
+    assert cli_main(argv) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert sorted(e["run"] for e in result["finished"]) == [f"dsrl/{TASK}/seed_0", f"dsrl/{TASK}/seed_1"]
+    assert result["skipped"] == [] and result["failed"] == []
+    assert "--resume" in (out / "dsrl" / TASK / "seed_1.log").read_text().splitlines()[0]
+    assert "--resume" not in (out / "dsrl" / TASK / "seed_0.log").read_text().splitlines()[0]
+    with open(seed1 / "episodes.csv", newline="") as f:  # the row after the checkpoint was redone once
+        assert [r["episode"] for r in csv.DictReader(f)] == ["0", "1", "2", "3"]
+    for name in ("per_eval_sim.png", "per_eval_sim.pdf", "summary.md", "summary.json",
+                 "orderings.md", "orderings.json"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    summary = json.loads((out / "summary.json").read_text())["summary"]["dsrl"][TASK]
+    assert summary["n_seeds"] == 2 and summary["windows"] == 2 and summary["final_episodes"] == [2, 3]
+    order = json.loads((out / "orderings.json").read_text())["orderings"][TASK]
+    assert order["b"]["verdict"] == cmp.NOT_MEASURABLE and order["c"]["verdict"] == cmp.NOT_MEASURABLE
+
+    # a second invocation finds both runs finished: nothing runs, no row is added
+    before = {s: (out / "dsrl" / TASK / f"seed_{s}" / "episodes.csv").read_bytes() for s in (0, 1)}
+    assert cli_main(argv) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert sorted(e["run"] for e in again["skipped"]) == [f"dsrl/{TASK}/seed_0", f"dsrl/{TASK}/seed_1"]
+    assert again["finished"] == []
+    for s in (0, 1):
+        assert (out / "dsrl" / TASK / f"seed_{s}" / "episodes.csv").read_bytes() == before[s]
+
+
+def test_orphan_is_reported_not_touched(tmp_path: Path) -> None:
+    """Data without a checkpoint: no process starts, the folder stays as it was, the run is listed."""
+    seed_dir = tmp_path / "dsrl" / TASK / "seed_0"
+    seed_dir.mkdir(parents=True)
+    (seed_dir / "episodes.csv").write_text("episode\n0\n")
+    grid = cmp.Grid(["dsrl"], [TASK], [0], tmp_path, episodes=4)
+    report = cmp.run_grid(grid, progress=False, poll_s=0.01)
+    assert [e["run"] for e in report["orphans"]] == [f"dsrl/{TASK}/seed_0"]
+    assert report["finished"] == report["failed"] == []
+    assert sorted(p.name for p in seed_dir.iterdir()) == ["episodes.csv"]
+    assert not (tmp_path / "dsrl" / TASK / "seed_0.log").exists()
+
+
+def test_run_state_needs_a_checkpoint_newer_than_the_log(tmp_path: Path) -> None:
+    d = tmp_path / "seed_0"
+    assert cmp.run_state(d, 2) == "missing"
+    d.mkdir()
+    (d / "episodes.csv").write_text("episode\n0\n1\n")
+    assert cmp.run_state(d, 2) == "orphan"
+    (d / "checkpoint.pt").write_bytes(b"x")
+    assert cmp.run_state(d, 2) == "finished"
+    assert cmp.run_state(d, 3) == "resume"  # fewer rows than asked: continued
+    later = time.time_ns() + 10**9  # a row logged after the last checkpoint: continued, not counted
+    os.utime(d / "episodes.csv", ns=(later, later))
+    assert cmp.run_state(d, 2) == "resume"
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the orderings on hand-made logs (window 2, 4 windows, success = 1 everywhere unless dipped)
+# ---------------------------------------------------------------------------------------------------------
+EPISODES, WINDOW = 8, 2
+
+
+def write_seed(out: Path, method: str, seed: int, fail: set[int] = frozenset(),
+               task: str = TASK) -> None:
+    """A finished seed folder whose adapted run fails exactly the episodes `fail` (the base none)."""
+    d = out / method / task / f"seed_{seed}"
+    d.mkdir(parents=True)
+    cols = adapt_mod.EPISODE_COLUMNS
+    for name, failed in (("episodes.csv", fail), ("base_episodes.csv", set())):
+        with open(d / name, "w", newline="") as f:
+            w = csv.DictWriter(f, cols)
+            w.writeheader()
+            for e in range(EPISODES):
+                ok = e not in failed
+                w.writerow({c: 0 for c in cols} | {
+                    "episode": e, "success": int(ok), "collision": int(not ok),
+                    "nav_time": 10.0 if ok else "", "return": 1.0 if ok else -1.0, "steps": 40})
+    (d / "config.json").write_text(json.dumps({"settings": {"episodes": EPISODES},
+                                               "base_checksum": "0" * 64}))
+    (d / "checkpoint.pt").write_bytes(b"")  # written after the logs: a finished run
+
+
+def analyse(out: Path, *methods: str) -> dict:
+    cmp.write_outputs(out, list(methods), [TASK], [0, 1], WINDOW, EPISODES)
+    return json.loads((out / "orderings.json").read_text())["orderings"][TASK]
+
+
+def test_orderings_hold_as_the_paper_reads_them(tmp_path: Path) -> None:
+    for s in (0, 1):
+        write_seed(tmp_path, "dsrl", s)
+        write_seed(tmp_path, "dppo", s, fail={6, 7})  # continuous: the last window at 0 %
+    write_seed(tmp_path, "residual", 0, fail={2, 3})  # temporary: one seed, window 2..3
+    write_seed(tmp_path, "residual", 1)
+    write_seed(tmp_path, "policy_decorator", 0)
+    write_seed(tmp_path, "policy_decorator", 1, fail={0, 2, 4, 6})  # 50 % in every window
+    r = analyse(tmp_path, "dsrl", "residual", "policy_decorator", "dppo")
+    assert r["a"]["verdict"] == cmp.HELD and r["a"]["dsrl_worst"] == 0.0
+    assert r["b"]["verdict"] == cmp.HELD
+    res = r["b"]["methods"]["residual"]
+    assert res["verdict"] == cmp.HELD and res["worst"] == pytest.approx(-0.5)
+    assert res["episodes"] == [2, 3] and res["worst_single_seed"] == -1.0 and res["worst_seed"] == 0
+    assert r["b"]["methods"]["dppo"]["episodes"] == [6, 7]
+    assert r["c"]["verdict"] == cmp.HELD
+    assert r["c"]["final_std"]["policy_decorator"] > r["c"]["final_std"]["dsrl"] == 0.0
+    summary = json.loads((tmp_path / "summary.json").read_text())["summary"]
+    assert summary["dppo"][TASK]["final"]["success_rate"]["mean"] == -1.0
+    assert "| dppo | 2 | 6–7 | -100.0 ± 0.0 |" in (tmp_path / "summary.md").read_text()
+
+
+def test_ordering_a_fails_and_b_then_needs_a_deeper_dip(tmp_path: Path) -> None:
+    for s in (0, 1):
+        write_seed(tmp_path, "dsrl", s, fail={2, 3})  # DSRL itself drops 100 points in window 2..3
+        write_seed(tmp_path, "residual", s, fail={2})  # -50 points: below -5, but not below DSRL
+        write_seed(tmp_path, "dppo", s, fail={2, 3})  # as deep as DSRL: not below it
+    r = analyse(tmp_path, "dsrl", "residual", "dppo")
+    assert r["a"]["verdict"] == cmp.NOT_HELD and r["a"]["dsrl_worst"] == -1.0
+    assert r["a"]["episodes"] == [2, 3]
+    assert r["b"]["methods"]["residual"]["verdict"] == cmp.NOT_HELD
+    assert r["b"]["methods"]["dppo"]["verdict"] == cmp.NOT_HELD
+    assert r["b"]["verdict"] == cmp.NOT_HELD
+    assert r["c"]["verdict"] == cmp.NOT_MEASURABLE and "policy_decorator" in r["c"]["why"]
+    assert "did not hold" in (tmp_path / "orderings.md").read_text()
+
+
+def test_spread_needs_two_seeds_and_missing_methods_are_not_measurable(tmp_path: Path) -> None:
+    write_seed(tmp_path, "dsrl", 0)
+    write_seed(tmp_path, "policy_decorator", 0, fail={0})
+    r = analyse(tmp_path, "dsrl", "policy_decorator", "residual")  # seed 1 missing everywhere
+    assert r["a"]["verdict"] == cmp.HELD
+    assert r["c"]["verdict"] == cmp.NOT_MEASURABLE and "2 seeds" in r["c"]["why"]
+    assert r["b"]["verdict"] == cmp.NOT_MEASURABLE
+    assert r["b"]["methods"]["residual"]["verdict"] == cmp.NOT_MEASURABLE
+    notes = json.loads((tmp_path / "orderings.json").read_text())["notes"]
+    assert any("residual" in n for n in notes) and any("seeds [1]" in n for n in notes)
+
+
+def test_spread_smaller_than_dsrl_does_not_hold(tmp_path: Path) -> None:
+    write_seed(tmp_path, "dsrl", 0)
+    write_seed(tmp_path, "dsrl", 1, fail={0, 2, 4, 6})
+    for s in (0, 1):
+        write_seed(tmp_path, "policy_decorator", s)
+    r = analyse(tmp_path, "dsrl", "policy_decorator")
+    assert r["c"]["verdict"] == cmp.NOT_HELD
+
+
+# ---------------------------------------------------------------------------------------------------------
+# refusals before anything is written
+# ---------------------------------------------------------------------------------------------------------
+def test_bad_method_is_refused_before_anything_is_written(tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "grid"
+    rc = cli_main(["compare", "--methods", "dsrl", "not_a_method", "--tasks", TASK, "--episodes", "2",
+                   "--out", str(out), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "not_a_method" in err and "dsrl" in err and "registered" in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("bad, words", [
+    (["--tasks", "NoSuchTask"], ["NoSuchTask", "known tasks", TASK]),
+    (["--tasks", TASK, "--set", "noise_bound=3.0"], ["METHOD.KEY=VALUE"]),
+    (["--tasks", TASK, "--set", "dppo.clip=0.2"], ["dppo", "--methods"]),
+    (["--tasks", TASK, "--set", "dsrl.no_such_key=1"], ["no_such_key"]),
+])
+def test_bad_task_or_override_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                         bad: list[str], words: list[str]) -> None:
+    out = tmp_path / "grid"
+    rc = cli_main(["compare", "--methods", "dsrl", "--episodes", "2", "--out", str(out),
+                   "--no-progress", *bad])
+    err = capsys.readouterr().err
+    assert rc == 2 and all(w in err for w in words), err
+    assert not out.exists()
+
+
+def test_analyse_only_on_an_empty_folder_is_a_clear_error(tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["compare", "--methods", "dsrl", "--tasks", TASK, "--analyse-only", "--no-progress"]
+    assert cli_main([*argv, "--out", str(tmp_path / "nowhere")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert cli_main([*argv, "--out", str(tmp_path / "empty")]) == 2
+    err = capsys.readouterr().err
+    assert "no finished run" in err and "dsrl" in err
+    assert list((tmp_path / "empty").iterdir()) == []

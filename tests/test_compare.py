@@ -113,12 +113,13 @@ EPISODES, WINDOW = 8, 2
 
 
 def write_seed(out: Path, method: str, seed: int, fail: set[int] = frozenset(),
-               task: str = TASK) -> None:
-    """A finished seed folder whose adapted run fails exactly the episodes `fail` (the base none)."""
+               slow: set[int] = frozenset(), task: str = TASK) -> None:
+    """A finished seed folder whose adapted run fails exactly the episodes `fail` (the base none) and
+    takes 2 s longer than the base (10 s) in the episodes `slow`."""
     d = out / method / task / f"seed_{seed}"
     d.mkdir(parents=True)
     cols = adapt_mod.EPISODE_COLUMNS
-    for name, failed in (("episodes.csv", fail), ("base_episodes.csv", set())):
+    for name, failed, late in (("episodes.csv", fail, slow), ("base_episodes.csv", set(), set())):
         with open(d / name, "w", newline="") as f:
             w = csv.DictWriter(f, cols)
             w.writeheader()
@@ -126,7 +127,7 @@ def write_seed(out: Path, method: str, seed: int, fail: set[int] = frozenset(),
                 ok = e not in failed
                 w.writerow({c: 0 for c in cols} | {
                     "episode": e, "success": int(ok), "collision": int(not ok),
-                    "nav_time": 10.0 if ok else "", "return": 1.0 if ok else -1.0, "steps": 40})
+                    "nav_time": (12.0 if e in late else 10.0) if ok else "", "return": 1.0 if ok else -1.0, "steps": 40})
     (d / "config.json").write_text(json.dumps({"settings": {"episodes": EPISODES},
                                                "base_checksum": "0" * 64}))
     (d / "checkpoint.pt").write_bytes(b"")  # written after the logs: a finished run
@@ -142,7 +143,7 @@ def test_orderings_hold_as_the_paper_reads_them(tmp_path: Path) -> None:
         write_seed(tmp_path, "dsrl", s)
         write_seed(tmp_path, "dppo", s, fail={6, 7})  # continuous: the last window at 0 %
     write_seed(tmp_path, "residual", 0, fail={2, 3})  # temporary: one seed, window 2..3
-    write_seed(tmp_path, "residual", 1)
+    write_seed(tmp_path, "residual", 1, slow={4, 5})  # +2 s in window 4..5: +1 s seed mean
     write_seed(tmp_path, "policy_decorator", 0)
     write_seed(tmp_path, "policy_decorator", 1, fail={0, 2, 4, 6})  # 50 % in every window
     r = analyse(tmp_path, "dsrl", "residual", "policy_decorator", "dppo")
@@ -152,6 +153,7 @@ def test_orderings_hold_as_the_paper_reads_them(tmp_path: Path) -> None:
     assert res["verdict"] == cmp.HELD and res["worst"] == pytest.approx(-0.5)
     assert res["episodes"] == [2, 3] and res["worst_single_seed"] == -1.0 and res["worst_seed"] == 0
     assert r["b"]["methods"]["dppo"]["episodes"] == [6, 7]
+    assert res["worst_nav_time"] == pytest.approx(1.0) and res["worst_nav_time_episodes"] == [4, 5]
     assert r["c"]["verdict"] == cmp.HELD
     assert r["c"]["final_std"]["policy_decorator"] > r["c"]["final_std"]["dsrl"] == 0.0
     summary = json.loads((tmp_path / "summary.json").read_text())["summary"]

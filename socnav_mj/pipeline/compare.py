@@ -18,7 +18,7 @@ Why it looks like this:
   "Finished": at least `--episodes` rows in episodes.csv and a checkpoint written after the last row.
 - The comparison itself is socnav_mj.eval.protocol's (paired differences from the unsteered base, window
   means, mean +- std over seeds), on finished runs only: Fig. per_eval_sim, `summary.{md,json}` and
-  `orderings.{md,json}`, a check of the orderings the paper reads off that figure (Sec. V-D 1). Each
+  `orderings.{md,json}`, a check of the orderings the paper reads off that figure (Sec. V-C 1). Each
   ordering is reported as held, did not hold, or not measurable (a method or the seed spread missing).
 """
 
@@ -40,7 +40,7 @@ from socnav_mj.algos.hparams import parse_set
 from socnav_mj.argtypes import Distinct, nonneg_int, positive_int
 from socnav_mj.pipeline.common import atomic_write_json
 
-#: the paper's comparison methods by their registry names (Sec. V-B)
+#: the paper's comparison methods by their registry names (Sec. V-A)
 DSRL, RESIDUAL, DECORATOR, DPPO = "dsrl", "residual", "policy_decorator", "dppo"
 #: methods that the paper reports dipping below the base's success during training
 DIPPING = (RESIDUAL, DPPO)
@@ -349,23 +349,28 @@ def _episode_range(r: Mapping[str, Any], i: int) -> list[int]:
 
 
 def worst_window(r: Mapping[str, Any], metric: str = "success_rate") -> dict[str, Any]:
-    """Lowest window Δ `metric` of the seed mean, and of any single seed, with their episode ranges."""
+    """Worst window Δ `metric` (lowest where larger is better, highest for nav time) of the seed mean,
+    and of any single seed, with their episode ranges."""
+    from socnav_mj.eval.protocol import METRICS
+
+    sign = float(METRICS[metric]["better"])
     n = len(r["episodes"])
-    mean = [_num(v) for v in r["diff"][metric]["mean"][:n]]
+    mean = [sign * _num(v) for v in r["diff"][metric]["mean"][:n]]
     finite = [i for i in range(n) if math.isfinite(mean[i])]
     out: dict[str, Any] = {"mean": None, "mean_episodes": None, "seed": None, "seed_value": None,
                            "seed_episodes": None}
     if finite:
         i = min(finite, key=lambda k: mean[k])
-        out |= {"mean": mean[i], "mean_episodes": _episode_range(r, i)}
+        out |= {"mean": sign * mean[i], "mean_episodes": _episode_range(r, i)}
     best: tuple[float, int, int] | None = None
     for seed, d in zip(r["seeds"], r["per_seed_diff"], strict=True):
         for i, v in enumerate(d[metric][:n]):
-            v = _num(v)
+            v = sign * _num(v)
             if math.isfinite(v) and (best is None or v < best[0]):
                 best = (v, seed, i)
     if best is not None:
-        out |= {"seed_value": best[0], "seed": best[1], "seed_episodes": _episode_range(r, best[2])}
+        out |= {"seed_value": sign * best[0], "seed": best[1],
+                "seed_episodes": _episode_range(r, best[2])}
     return out
 
 
@@ -381,6 +386,7 @@ def summarise(r: Mapping[str, Any]) -> dict[str, Any]:
         "n_seeds": r["n_seeds"], "seeds": r["seeds"], "window": r["window"], "windows": n,
         "final_episodes": _episode_range(r, i), "final": final,
         "worst_success": worst_window(r, "success_rate"),
+        "worst_nav_time": worst_window(r, "nav_time"),  # the paper's other sign of a dip
         "success_std_mean_over_windows": sum(stds) / len(stds) if stds else None,
         "base_checksums": r.get("base_checksums", []),
     }
@@ -415,7 +421,9 @@ def orderings(summary: Mapping[str, Mapping[str, Mapping[str, Any]]],
                 held = w["mean"] < dw and w["mean"] < -MAX_DROP
                 per[m] = {"verdict": HELD if held else NOT_HELD, "worst": w["mean"],
                           "episodes": w["mean_episodes"], "dsrl_worst": dw,
-                          "worst_single_seed": w["seed_value"], "worst_seed": w["seed"]}
+                          "worst_single_seed": w["seed_value"], "worst_seed": w["seed"],
+                          "worst_nav_time": s["worst_nav_time"]["mean"],  # context, not judged
+                          "worst_nav_time_episodes": s["worst_nav_time"]["mean_episodes"]}
         res["b"] = {"verdict": _combine([p["verdict"] for p in per.values()]), "methods": per}
         # (c) Policy Decorator's spread over seeds larger than DSRL's
         p = summary.get(DECORATOR, {}).get(t)
@@ -488,7 +496,7 @@ def _rng(r: Sequence[int] | None) -> str:
 
 
 def orderings_markdown(result: Mapping[str, Mapping[str, Any]]) -> str:
-    lines = ["Orderings of Fig. per_eval_sim (Sec. V-D 1), per task:",
+    lines = ["Orderings of Fig. per_eval_sim (Sec. V-C 1), per task:",
              "(a) DSRL's worst window Δ success (seed mean) >= −5 points;",
              "(b) residual RL and DPPO dip below DSRL's worst window and below −5 points;",
              "(c) Policy Decorator's spread over seeds (std of final-window Δ success, and the mean "
@@ -500,8 +508,13 @@ def orderings_markdown(result: Mapping[str, Mapping[str, Any]]) -> str:
                                 if "dsrl_worst" in a else f" ({a['why']})")
         parts = []
         for m, p in r["b"]["methods"].items():
-            parts.append(f"{m} {p['verdict']}" + (f": worst {_pt(p['worst'])} pt ({_rng(p['episodes'])})"
-                                                  if "worst" in p else f" ({p['why']})"))
+            if "worst" not in p:
+                parts.append(f"{m} {p['verdict']} ({p['why']})")
+                continue
+            nav = p["worst_nav_time"]
+            parts.append(f"{m} {p['verdict']}: worst {_pt(p['worst'])} pt ({_rng(p['episodes'])})"
+                         + ("" if nav is None else f", worst Δ nav time {nav:+.2f} s "
+                            f"({_rng(p['worst_nav_time_episodes'])})"))
         c = r["c"]
         if "final_std" in c:
             c_txt = (f"{c['verdict']}: final std {_pt(c['final_std'][DECORATOR]).lstrip('+')} vs "

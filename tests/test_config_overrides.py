@@ -212,8 +212,11 @@ def test_a_bad_value_in_a_baselines_toml_is_refused_at_load(
 def test_one_registry_behind_pretrain_adapt_and_hparams() -> None:
     from socnav_mj.pipeline import adapt, pretrain
 
-    assert registry.method_names("expert") == ["qsm", "sac"] == sorted(pretrain.ALGOS)
-    assert registry.method_names("adaptation") == ["dsrl"] == sorted(adapt.METHODS)
+    assert {"qsm", "sac"} <= set(pretrain.ALGOS) and sorted(pretrain.ALGOS) == registry.method_names(
+        "expert")
+    # adapt lists every registered adaptation method (the loop refuses those it cannot feed)
+    assert "dsrl" in adapt.METHODS and sorted(adapt.METHODS) == registry.method_names("adaptation")
+    assert not set(pretrain.ALGOS) & set(adapt.METHODS)
     for name, (agent_cls, cfg_cls) in pretrain.ALGOS.items():
         m = registry.get_method(name)
         assert (m.agent_cls(), m.config_cls(), m.toml, m.learns_from) == (

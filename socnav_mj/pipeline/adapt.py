@@ -98,7 +98,12 @@ SEED_DATA = ("config.json", "episodes.csv", "base_episodes.csv", "traj")
 # methods: the extension point
 # ---------------------------------------------------------------------------------------------------------
 class Adapter(Protocol):
-    """What the loop needs from an online-adaptation method around a frozen base."""
+    """What the loop needs from an online-adaptation method around a frozen base.
+
+    Optional: `replay_extras` (name -> width) with `act_with_extras(obs, warmup_generator | None)
+    -> (action, extras)`; the loop then acts through it (in warm-up with the base's noise stream)
+    and stores the extras with each transition (residual RL: the base action a_base(s)).
+    """
 
     name: str
     cfg: Any  # has batch_size, buffer_size, learning_starts, utd, update_schedule

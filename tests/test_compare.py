@@ -59,6 +59,8 @@ def test_grid_runs_resumes_and_then_skips(tmp_path: Path, capsys: pytest.Capture
     assert result["skipped"] == [] and result["failed"] == []
     assert "--resume" in (out / "dsrl" / TASK / "seed_1.log").read_text().splitlines()[0]
     assert "--resume" not in (out / "dsrl" / TASK / "seed_0.log").read_text().splitlines()[0]
+    config = json.loads((out / "dsrl" / TASK / "seed_0" / "config.json").read_text())
+    assert config["method_config"]["hidden"] == [16, 16]  # the method-qualified --set reached adapt
     with open(seed1 / "episodes.csv", newline="") as f:  # the row after the checkpoint was redone once
         assert [r["episode"] for r in csv.DictReader(f)] == ["0", "1", "2", "3"]
     for name in ("per_eval_sim.png", "per_eval_sim.pdf", "summary.md", "summary.json",
@@ -77,6 +79,26 @@ def test_grid_runs_resumes_and_then_skips(tmp_path: Path, capsys: pytest.Capture
     assert again["finished"] == []
     for s in (0, 1):
         assert (out / "dsrl" / TASK / f"seed_{s}" / "episodes.csv").read_bytes() == before[s]
+
+
+def test_a_failed_run_is_reported_and_the_others_finish(tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    base = tmp_path / "base.pt"
+    tiny_base(base)
+    out = tmp_path / "grid"
+    broken = out / "dsrl" / TASK / "seed_1"
+    broken.mkdir(parents=True)
+    (broken / "checkpoint.pt").write_bytes(b"not a checkpoint")  # resumed, and adapt refuses it
+    rc = cli_main(["compare", "--methods", "dsrl", "--tasks", TASK, "--seeds", "1", "0",
+                   "--episodes", "2", "--window", "2", "--robot", "holonomic", "--base", str(base),
+                   "--out", str(out), "--no-progress", "--json", *SETS])
+    result = json.loads(capsys.readouterr().out)
+    assert rc == 1
+    assert [e["run"] for e in result["failed"]] == [f"dsrl/{TASK}/seed_1"]
+    assert result["failed"][0]["rc"] != 0 and result["failed"][0]["tail"]
+    assert [e["run"] for e in result["finished"]] == [f"dsrl/{TASK}/seed_0"]  # ran after the failure
+    assert json.loads((out / "summary.json").read_text())["summary"]["dsrl"][TASK]["seeds"] == [0]
+    assert (broken / "checkpoint.pt").read_bytes() == b"not a checkpoint"
 
 
 def test_orphan_is_reported_not_touched(tmp_path: Path) -> None:

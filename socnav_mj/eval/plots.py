@@ -261,8 +261,9 @@ def plot_method_comparison(
                 x = np.asarray(r["episodes"], float)
                 mean = np.asarray(r["diff"][metric]["mean"], float)[: len(x)]  # None -> NaN
                 std = np.asarray(r["diff"][metric]["std"], float)[: len(x)]
+                top = 3 if m == "dsrl" else 2  # the proposed method stays visible where lines meet
                 ax.plot(x, mean, color=colors[m], lw=1.5, marker="o" if len(x) < 12 else None, ms=3,
-                        label=f"{METHOD_LABELS.get(m, m)} ({r['n_seeds']} seeds)")
+                        label=f"{METHOD_LABELS.get(m, m)} ({r['n_seeds']} seeds)", zorder=top)
                 ax.fill_between(x, mean - std, mean + std, color=colors[m], alpha=0.18, lw=0)
             if i == 0:
                 ax.set_title(task, fontsize=9)

@@ -469,7 +469,7 @@ def summary_markdown(summary: Mapping[str, Mapping[str, Any]], tasks: Sequence[s
                      notes: Sequence[str]) -> str:
     lines = ["Differences from the paired unsteered base (adapted − base); mean ± std over seeds. "
              "Success in points (percentage points), nav time in s. Worst window: the lowest window "
-             "Δ success of the seed mean, and of any single seed, with its episodes.", "",
+             "Δ success of the seed mean, and of any single seed, with its episodes (numbered from 0).", "",
              "| task | method | seeds | final episodes | Δ success [pt] | Δ nav time [s] | Δ return | "
              "worst Δ success, seed mean [pt] (episodes) | worst Δ success, one seed [pt] (seed, episodes) |",
              "|---|---|---|---|---|---|---|---|---|"]

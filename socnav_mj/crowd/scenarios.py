@@ -18,10 +18,16 @@ The spacing rules use the task's robot and pedestrian radii and its discomfort d
 
 Unlike CrowdNav, whose generator loops forever on an infeasible request (30 humans on a 4 m
 circle), every rejection loop is bounded and raises `InfeasibleScenarioError`.
+
+Circle and square take a `layout`: "batched" (the default, the v0 tasks' layouts) draws candidates
+in batches and discards the unused rest, so it matches CrowdNav in distribution only;
+"crowdnav" consumes exactly CrowdNav's draws, one candidate at a time in CrowdNav's order, so
+`RandomState(1000 + k)` gives CrowdNav's test case k (starts and goals; see docs/crowd.md).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -89,6 +95,57 @@ def _batches():
         size = min(2 * size, MAX_BATCH)
 
 
+#: the `layout` values of circle and square crossing
+LAYOUTS = ("batched", "crowdnav")
+#: candidates tried per pedestrian under layout "crowdnav" before giving up (CrowdNav itself never
+#: gives up). Its 500 test cases of Circle15 need at most ~1100 for any pedestrian; the cap only
+#: turns CrowdNav's endless loop into `InfeasibleScenarioError`.
+CROWDNAV_MAX_ATTEMPTS = 200_000
+
+
+def _check_layout(layout: str) -> None:
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown scenario layout {layout!r}; choose one of {list(LAYOUTS)}")
+
+
+def _crowdnav_place(
+    rng: np.random.RandomState,
+    per_candidate: int,
+    make: Callable[[np.ndarray], np.ndarray],
+    taken: np.ndarray,
+    min_dist: np.ndarray,
+) -> np.ndarray | None:
+    """CrowdNav's rejection loop with its exact draws: the first candidate whose distance to every
+    `taken` point is not below that point's `min_dist` (CrowdNav's `norm(...) < min_dist`), or
+    None after CROWDNAV_MAX_ATTEMPTS.
+
+    Candidates are drawn in batches for speed; when one is accepted the generator is rewound and
+    advanced by exactly the draws CrowdNav makes up to it (legacy RandomState gives the same
+    doubles drawn one by one or as an array), so the next draw is CrowdNav's next draw.
+    """
+    drawn = 0
+    size = FIRST_BATCH
+    while drawn < CROWDNAV_MAX_ATTEMPTS:
+        size = min(size, CROWDNAV_MAX_ATTEMPTS - drawn)
+        state = rng.get_state()
+        cand = make(rng.random_sample((size, per_candidate)))
+        if len(taken):
+            dx = cand[:, 0:1] - taken[:, 0]
+            dy = cand[:, 1:2] - taken[:, 1]
+            ok = ~(np.sqrt(dx * dx + dy * dy) < min_dist).any(axis=1)
+        else:
+            ok = np.ones(size, dtype=bool)
+        k = int(ok.argmax())
+        if ok[k]:
+            if k < size - 1:
+                rng.set_state(state)
+                rng.random_sample((k + 1) * per_candidate)
+            return cand[k]
+        drawn += size
+        size = min(2 * size, MAX_BATCH)
+    return None
+
+
 def _first_clear(candidates: np.ndarray, taken: np.ndarray, min_dist: float) -> int:
     """Index of the first candidate (K, 2) at least `min_dist` from every `taken` (M, 2), or -1."""
     if len(taken) == 0:
@@ -109,12 +166,19 @@ def circle_crossing(
     robot_radius: float = 0.3,
     discomfort_dist: float = 0.2,
     v_pref: float = 1.0,
+    layout: str = "batched",
 ) -> Scenario:
     """CrowdNav's circle crossing (`generate_circle_crossing_human`), with a bounded loop.
 
-    Candidates are drawn in batches (angle, then x and y noise per candidate) and the first that
-    fits is kept, which is CrowdNav's rejection rule with fewer Python iterations.
+    Candidates are drawn (angle, then x and y noise per candidate) and the first that fits is
+    kept, which is CrowdNav's rejection rule. Layout "batched" draws whole batches and drops the
+    rest; "crowdnav" consumes exactly CrowdNav's draws (`_crowdnav_place`).
     """
+    _check_layout(layout)
+    if layout == "crowdnav":
+        return _circle_crowdnav(
+            rng, num_pedestrians, radius, noise, ped_radius, robot_radius, discomfort_dist, v_pref
+        )
     min_dist = min_spacing(ped_radius, robot_radius, discomfort_dist)
     taken = np.empty((2 * num_pedestrians + 2, 2))  # positions and goals of placed agents
     taken[0], taken[1] = ROBOT_START, ROBOT_GOAL
@@ -138,6 +202,43 @@ def circle_crossing(
     return Scenario("circle", starts, -starts)
 
 
+def _circle_crowdnav(
+    rng: np.random.RandomState,
+    num_pedestrians: int,
+    radius: float,
+    noise: float,
+    ped_radius: float,
+    robot_radius: float,
+    discomfort_dist: float,
+    v_pref: float,
+) -> Scenario:
+    """Circle crossing drawing CrowdNav's numbers: per pedestrian and attempt angle, x noise,
+    y noise; a start is refused within (its radius + the other's + discomfort) of any earlier
+    agent's position or goal, the robot included."""
+    taken = np.empty((2 * num_pedestrians + 2, 2))
+    taken[0], taken[1] = ROBOT_START, ROBOT_GOAL
+    limits = np.full(2 * num_pedestrians + 2, ped_radius + ped_radius + discomfort_dist)
+    limits[:2] = ped_radius + robot_radius + discomfort_dist
+    scale = v_pref * 2 * noise  # CrowdNav: (u - 0.5) * v_pref, i.e. noise 0.5
+
+    def make(draws: np.ndarray) -> np.ndarray:
+        angle = draws[:, 0] * np.pi * 2
+        cand = np.empty((len(draws), 2))
+        cand[:, 0] = radius * np.cos(angle) + (draws[:, 1] - 0.5) * scale
+        cand[:, 1] = radius * np.sin(angle) + (draws[:, 2] - 0.5) * scale
+        return cand
+
+    starts = np.empty((num_pedestrians, 2))
+    for i in range(num_pedestrians):
+        m = 2 + 2 * i
+        start = _crowdnav_place(rng, 3, make, taken[:m], limits[:m])
+        if start is None:
+            raise _infeasible("circle", num_pedestrians, i, f"radius {radius} m")
+        starts[i] = taken[m] = start
+        taken[m + 1] = -start
+    return Scenario("circle", starts, -starts)
+
+
 def square_crossing(
     rng: np.random.RandomState,
     num_pedestrians: int,
@@ -145,8 +246,19 @@ def square_crossing(
     ped_radius: float = 0.3,
     robot_radius: float = 0.3,
     discomfort_dist: float = 0.2,
+    layout: str = "batched",
 ) -> Scenario:
-    """CrowdNav's square crossing (`generate_square_crossing_human`), with bounded loops."""
+    """CrowdNav's square crossing (`generate_square_crossing_human`), with bounded loops.
+
+    Per pedestrian: a sign draw (its side), a start loop against every earlier position and a goal
+    loop against every earlier goal. Layout "batched" draws whole batches and drops the rest;
+    "crowdnav" consumes exactly CrowdNav's draws (`_crowdnav_place`).
+    """
+    _check_layout(layout)
+    if layout == "crowdnav":
+        return _square_crowdnav(
+            rng, num_pedestrians, width, ped_radius, robot_radius, discomfort_dist
+        )
     min_dist = min_spacing(ped_radius, robot_radius, discomfort_dist)
     positions = np.empty((num_pedestrians + 1, 2))
     goals = np.empty((num_pedestrians + 1, 2))
@@ -166,6 +278,42 @@ def square_crossing(
         sign = -1.0 if rng.uniform(0.0, 1.0) > 0.5 else 1.0
         positions[i + 1] = place(i, sign, positions[: i + 1], "start")
         goals[i + 1] = place(i, -sign, goals[: i + 1], "goal")
+    return Scenario("square", positions[1:].copy(), goals[1:].copy())
+
+
+def _square_crowdnav(
+    rng: np.random.RandomState,
+    num_pedestrians: int,
+    width: float,
+    ped_radius: float,
+    robot_radius: float,
+    discomfort_dist: float,
+) -> Scenario:
+    """Square crossing drawing CrowdNav's numbers (sign, then x, y per start attempt, then x, y
+    per goal attempt), with CrowdNav's per-agent distances (its radius + the other's +
+    discomfort)."""
+    positions = np.empty((num_pedestrians + 1, 2))
+    goals = np.empty((num_pedestrians + 1, 2))
+    positions[0], goals[0] = ROBOT_START, ROBOT_GOAL
+    limits = np.full(num_pedestrians + 1, ped_radius + ped_radius + discomfort_dist)
+    limits[0] = ped_radius + robot_radius + discomfort_dist
+
+    def maker(side: float) -> Callable[[np.ndarray], np.ndarray]:
+        def make(draws: np.ndarray) -> np.ndarray:
+            cand = np.empty_like(draws)
+            cand[:, 0] = draws[:, 0] * width * 0.5 * side
+            cand[:, 1] = (draws[:, 1] - 0.5) * width
+            return cand
+
+        return make
+
+    for i in range(num_pedestrians):
+        sign = -1.0 if rng.random_sample() > 0.5 else 1.0
+        for what, side, points in (("start", sign, positions), ("goal", -sign, goals)):
+            point = _crowdnav_place(rng, 2, maker(side), points[: i + 1], limits[: i + 1])
+            if point is None:
+                raise _infeasible("square", num_pedestrians, i, f"{what}, width {width} m")
+            points[i + 1] = point
     return Scenario("square", positions[1:].copy(), goals[1:].copy())
 
 

@@ -28,7 +28,7 @@ from typing import Any
 
 from socnav_mj._paths import TASKS_DIR
 from socnav_mj.crowd.pedestrians import CROWD_MODELS
-from socnav_mj.crowd.scenarios import CorridorFlow
+from socnav_mj.crowd.scenarios import LAYOUTS, CorridorFlow
 from socnav_mj.rewards import CONVENTIONS, RewardConfig
 
 
@@ -151,10 +151,14 @@ _POSITIVE = _real(0.0, low_open=True)
 _NON_NEGATIVE = _real(0.0)
 _COUNT = Spec(int, 0)
 
+#: "batched" (v0 layouts) or "crowdnav" (CrowdNav's exact draws: seed 1000 + k is its test case k)
+_LAYOUT = Spec(str, choices=LAYOUTS, noun="scenario layout")
+
 #: scenario keys per kind (`num_pedestrians` is required; the others default to the generator's)
 SCENARIO_SCHEMA: dict[str, dict[str, Spec]] = {
-    "circle": {"num_pedestrians": _COUNT, "radius": _POSITIVE, "noise": _NON_NEGATIVE},
-    "square": {"num_pedestrians": _COUNT, "width": _POSITIVE},
+    "circle": {"num_pedestrians": _COUNT, "radius": _POSITIVE, "noise": _NON_NEGATIVE,
+               "layout": _LAYOUT},
+    "square": {"num_pedestrians": _COUNT, "width": _POSITIVE, "layout": _LAYOUT},
     "corridor": {"num_pedestrians": _COUNT},  # plus the [scenario.flow] table
 }
 

@@ -9,7 +9,8 @@ the real loop: warm-up, acting, updates, paired base episodes) measures
 - wall time per 100 episodes, extrapolated: learning-phase wall time per env step of the run x the
   paired base's mean episode length (the same length for every method, so the ratio compares cost per
   step, not how long each method's few episodes happened to be) x 100; the run's own mean episode
-  length and its measured seconds per learning-phase episode are recorded too.
+  length and its measured seconds per learning-phase episode are recorded too. A rollouts method
+  runs two whole update cycles (2 x its `episodes_per_update`) and is timed over them.
 DSRL runs first and last (the machine is shared: its two runs bracket the others, their mean is the
 reference of the ratios). A method whose run fails is recorded with the error, the others go on.
 Base: the shipped base if present, else a random-weight base of the shipped architecture (then
@@ -55,10 +56,14 @@ def _fields(method: str) -> set[str]:
 def measure(method: str, base: Any, episodes: int, learning_starts: int) -> dict[str, Any]:
     """One short adaptation run of `method`; its timers and logs -> throughput and per-step cost."""
     fields = _fields(method)
+    learns_from = get_method(method, "adaptation").learns_from
     overrides = {"learning_starts": learning_starts} if "learning_starts" in fields else {}
     settings = AdaptSettings(task=TASK, robot=ROBOT, method=method, episodes=episodes, traj_window=0,
                              overrides=overrides, checkpoint_minutes=1e9)
     cfg = settings.method_config()
+    per_update = getattr(cfg, "episodes_per_update", None)
+    if learns_from == "rollouts" and per_update:  # two whole cycles, whatever --episodes says
+        settings.episodes = 2 * int(per_update)
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / "seed_0"
         t0 = time.perf_counter()
@@ -68,16 +73,22 @@ def measure(method: str, base: Any, episodes: int, learning_starts: int) -> dict
             rows = list(csv.DictReader(f))
         with open(run_dir / "base_episodes.csv", newline="") as f:
             base_rows = list(csv.DictReader(f))
-    learns_from = get_method(method, "adaptation").learns_from
     wall_inc = np.diff([0.0, *[float(r["wall_s"]) for r in rows]])
-    # learning phase: the episodes after the first one with an update (a replay method updates only
-    # once max(learning_starts, batch_size) transitions are stored; a rollouts method after a batch)
-    updated = [i for i, r in enumerate(rows) if int(r["updates"]) > 0]
-    learn = list(range(updated[0] + 1, len(rows))) if updated else []
+    # learning phase. Replay: the episodes after the first one with an update (updates start once
+    # max(learning_starts, batch_size) transitions are stored, then run every step). Rollouts: whole
+    # collect-then-update cycles, from the first episode to the last one that ended in an update (an
+    # episode between updates costs no update time, so a window cut mid-cycle would flatter it)
+    cum = [int(r["updates"]) for r in rows]
+    updated = [i for i, c in enumerate(cum) if c > (cum[i - 1] if i else 0)]
+    if learns_from == "replay":
+        learn = list(range(updated[0] + 1, len(rows))) if updated else []
+    else:
+        learn = list(range(updated[-1] + 1)) if updated else []
     steps_learn = sum(int(rows[i]["steps"]) for i in learn)
     t_learn = float(sum(wall_inc[i] for i in learn))
     out: dict[str, Any] = {
         "learns_from": learns_from, "overrides": overrides, "wall_s": round(wall, 2),
+        "episodes_per_update": per_update,
         "episodes": len(rows), "learning_episodes": len(learn), "env_steps": summary["total_steps"],
         "updates": summary["updates"], "update_s": summary["update_s"],
         "mean_episode_steps": round(float(np.mean([int(r["steps"]) for r in rows])), 1),
@@ -97,6 +108,8 @@ def measure(method: str, base: Any, episodes: int, learning_starts: int) -> dict
             out["sample_passes_per_s"] = round(samples * int(epochs), 1)
     out["learning_phase_ms_per_env_step"] = round(1e3 * t_learn / max(steps_learn, 1), 2)
     out["measured_s_per_learning_episode"] = round(t_learn / len(learn), 3)
+    if len(learn) < 5:
+        out["caution"] = f"only {len(learn)} learning-phase episodes measured"
     return out | {"status": "ok"}
 
 

@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from socnav_mj.argtypes import nonneg_int, positive_int
+from socnav_mj.policies import LearnExtraMissingError
 from socnav_mj.rendering import RenderingUnavailableError
 
 
@@ -52,28 +53,51 @@ SUMMARY_KEYS = [
 
 
 def cmd_evaluate(args) -> int:
-    from socnav_mj.eval import evaluate, suite_seeds
+    """Evaluate on a suite (its first --episodes cases) or on any --seeds, through the same
+    `evaluate_on_seeds` as the experiment scripts (the base's noise re-seeded per episode)."""
+    from socnav_mj.eval import evaluate_on_seeds, parse_seeds, suite_seeds
+    from socnav_mj.eval.rollout import episode_record
+    from socnav_mj.gym import SocNavEnv
+    from socnav_mj.suite.config import load_config
 
-    factory = _make_env_factory(args.task, args.robot, args.dynamics)
-    seeds = suite_seeds(args.suite, args.episodes)
-    results = {}
+    if args.seeds is not None and (args.suite is not None or args.episodes is not None):
+        raise ValueError("give either --seeds or --suite [--episodes], not both")
+    seeds = (parse_seeds(args.seeds) if args.seeds is not None
+             else suite_seeds(args.suite or "test", args.episodes))
+    overrides = {k: v for k, v in dict(robot=args.robot, dynamics=args.dynamics).items() if v}
+    # one canonical name for any spelling of a registered task; a TOML path stays a path
+    cfg = load_config(args.task, **overrides)
+    task = args.task if str(args.task).endswith(".toml") else cfg.env_id
+    results, per_episode = {}, {}
     for name in args.policy:
-        env = factory()
+        env = SocNavEnv(task=task, **overrides)
         policy = _load_policy(name, env, getattr(args, "base", None))
         env.close()
         t0 = time.perf_counter()
-        summary, _ = evaluate(factory, policy, seeds, progress=not args.no_progress, desc=name)
+        summary, episodes = evaluate_on_seeds(task, policy, seeds, robot=args.robot,
+                                              dynamics=args.dynamics,
+                                              progress=not args.no_progress, desc=name)
         summary["wall_s"] = time.perf_counter() - t0
         results[name] = summary
+        per_episode[name] = [episode_record(e) for e in episodes]
+    where = (f"{args.suite or 'test'} suite" if args.seeds is None else "seeds")
     meta = {
-        "task": args.task, "robot": args.robot, "dynamics": args.dynamics,
-        "suite": args.suite, "seeds": [seeds[0], seeds[-1]],
+        "task": task, "robot": args.robot, "dynamics": args.dynamics,
+        "suite": None if args.seeds is not None else (args.suite or "test"),
+        "seeds": [seeds[0], seeds[-1]],
     }
     if args.json:
-        out = {**meta, **results[args.policy[0]]} if len(args.policy) == 1 else {**meta, "policies": results}
+        if len(args.policy) == 1:
+            out = {**meta, **results[args.policy[0]]}
+            if args.per_episode:
+                out["per_episode"] = per_episode[args.policy[0]]
+        else:
+            out = {**meta, "policies": results}
+            if args.per_episode:
+                out["per_episode"] = per_episode
         print(json.dumps(out))
     else:
-        print(f"{args.task} ({args.robot or 'task default'} robot, {len(seeds)} {args.suite} seeds "
+        print(f"{task} ({args.robot or 'task default'} robot, {len(seeds)} episodes, {where} "
               f"{seeds[0]}..{seeds[-1]})")
         print_table(results, SUMMARY_KEYS)
     return 0
@@ -81,10 +105,12 @@ def cmd_evaluate(args) -> int:
 
 def _load_policy(name: str, env, base_path: str | None = None):
     """A reference policy by name, or the diffusion base policy ('base', optionally from a path)."""
-    from socnav_mj.policies import load_base_policy, make_policy
+    if name == "base":  # the only policy that needs the learning stack (torch)
+        from socnav_mj.policies import load_base_policy
 
-    if name == "base":
         return load_base_policy(base_path)
+    from socnav_mj.policies import make_policy
+
     return make_policy(name, env)
 
 
@@ -152,8 +178,14 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--task", default="Circle15")
     ev.add_argument("--policy", nargs="+", default=["orca"], help="orca, straight or base")
     ev.add_argument("--episodes", type=positive_int, default=None,
-                    help="first N seeds of the suite")
-    ev.add_argument("--suite", default="test", help="test (seeds 1000..1499) or val (0..99)")
+                    help="first N cases of the suite (up to CrowdNav's 1000)")
+    ev.add_argument("--suite", default=None,
+                    help="test (seeds 1000..1499, the default) or val (0..99)")
+    ev.add_argument("--seeds", nargs="+", default=None, metavar="SEED",
+                    help="any case seeds instead of a suite: integers and start:stop ranges "
+                         "(stop excluded), e.g. --seeds 900000:900200 or --seeds 1 5 9")
+    ev.add_argument("--per-episode", action="store_true",
+                    help="with --json: add every episode's record")
     ev.add_argument("--robot", default=None, help="holonomic or mecanum (default: the task's)")
     ev.add_argument("--dynamics", default=None, help="dynamics profile, e.g. heavy_payload+low_friction")
     ev.add_argument("--base", default=None, help="base policy checkpoint for --policy base")
@@ -191,8 +223,29 @@ def build_parser() -> argparse.ArgumentParser:
     # Pipeline stages live next to their code; each module adds its own subcommand(s) through
     # `register(subparsers)` and sets `func` on them.
     for module in PIPELINE_COMMANDS:
-        importlib.import_module(module).register(sub)
+        try:
+            importlib.import_module(module).register(sub)
+        except ModuleNotFoundError as exc:
+            if not (exc.name or "").split(".")[0] == "torch":
+                raise
+            _register_without_learning_stack(sub, module)
     return parser
+
+
+def _register_without_learning_stack(sub: argparse._SubParsersAction, module: str) -> None:
+    """A learning command on an install without torch: it exists, and says in one line what to add."""
+    from socnav_mj.policies import LEARN_HINT
+
+    name = module.rsplit(".", 1)[-1].replace("_", "-")
+    # no option prefix: every flag the real command would take is swallowed as a plain word
+    stub = sub.add_parser(name, help=f"({LEARN_HINT})", add_help=False, prefix_chars="\0")
+    stub.add_argument("rest", nargs="*")
+
+    def refuse(args: argparse.Namespace) -> int:
+        print(f"socnav-mj {name}: error: {LEARN_HINT}", file=sys.stderr)
+        return 2
+
+    stub.set_defaults(func=refuse)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -200,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError, RenderingUnavailableError) as exc:
+    except (ValueError, FileNotFoundError, RenderingUnavailableError, LearnExtraMissingError) as exc:
         print(f"socnav-mj {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

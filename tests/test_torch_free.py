@@ -79,3 +79,21 @@ def test_learning_stack_is_an_extra():
     assert any(d.startswith("torch") for d in extras["learn"])
     assert any(d.startswith("tensorboard") for d in extras["learn"])
     assert "socnav_mj[learn]" in extras["test"] and "socnav_mj[learn]" in extras["bench"]
+
+
+def test_cli_without_torch_runs_the_benchmark_and_names_the_extra(tmp_path):
+    """`socnav-mj` starts without torch: benchmark commands work, learning commands say what to add."""
+    proc = _run("""
+        import sys
+        from socnav_mj.cli import main
+        assert main(["evaluate", "--task", "circle15", "--policy", "orca", "--robot", "holonomic",
+                     "--episodes", "2", "--no-progress", "--json"]) == 0
+        for argv in (["adapt", "--task", "Circle15", "--out", "x"], ["pretrain", "--help"],
+                     ["evaluate", "--task", "Circle15", "--policy", "base", "--episodes", "1"]):
+            assert main(argv) == 2, argv
+        assert "torch" not in sys.modules
+        """, tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert len(lines) == 3 and all("pip install 'socnav_mj[learn]'" in line for line in lines), proc.stderr
+    assert "Traceback" not in proc.stderr

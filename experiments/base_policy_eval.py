@@ -31,33 +31,13 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from socnav_mj.eval import evaluate, suite_seeds  # noqa: E402
+from socnav_mj.eval import evaluate_on_seeds, suite_seeds  # noqa: E402
 from socnav_mj.eval.rollout import episode_record  # noqa: E402
-from socnav_mj.policies.base import DEFAULT_BASE, BasePolicy, load_base_policy  # noqa: E402
+from socnav_mj.policies.base import DEFAULT_BASE, load_base_policy  # noqa: E402
 
 KEYS = ("success_rate", "collision_rate", "timeout_rate", "nav_time", "return", "violation_rate",
         "violating_episodes", "episodes")  # fmt: skip
 CONVENTIONS = {"area": "Corridor5Area", "keep_left": "Corridor5KeepLeft", "keep_right": "Corridor5KeepRight"}
-
-
-class EpisodeSeededBase:
-    """The base policy with w ~ N(0, I) drawn from a generator re-seeded at every episode.
-
-    `evaluate` runs the seeds in order and calls reset() once per episode, so episode k gets noise seed
-    `seeds[k]`: the same case gives the same noise stream in every task variant and every run.
-    """
-
-    name = "base"
-
-    def __init__(self, base: BasePolicy, seeds: list[int]) -> None:
-        self.base, self.seeds, self.k = base, list(seeds), -1
-
-    def reset(self) -> None:
-        self.k += 1
-        self.base.generator.manual_seed(10_000_019 * 7 + self.seeds[self.k])
-
-    def act(self, obs):
-        return self.base.act(obs)
 
 
 class DeterministicExpert:
@@ -73,15 +53,12 @@ class DeterministicExpert:
         return self.expert.act(obs, deterministic=True)
 
 
-def env_factory(task: str, robot: str):
-    from socnav_mj.gym import SocNavEnv
-
-    return lambda: SocNavEnv(task=task, robot=robot)
-
-
 def run(task: str, robot: str, policy, seeds, progress: bool, desc: str) -> tuple[dict, list[dict]]:
+    """`socnav-mj evaluate`'s path (`evaluate_on_seeds`): the base's w ~ N(0, I) comes from a
+    generator re-seeded from each episode's case seed, so the same case gives the same noise in
+    every task variant, every run and every seed list."""
     t0 = time.perf_counter()
-    summary, episodes = evaluate(env_factory(task, robot), policy, seeds, progress=progress, desc=desc)
+    summary, episodes = evaluate_on_seeds(task, policy, seeds, robot=robot, progress=progress, desc=desc)
     summary = {k: summary.get(k) for k in KEYS} | {"wall_s": round(time.perf_counter() - t0, 1)}
     return summary, [episode_record(e) for e in episodes]
 
@@ -119,12 +96,12 @@ def main() -> None:
 
     for robot in args.robots:
         for task in ("Circle15", "Corridor5"):
-            s, eps = run(task, robot, EpisodeSeededBase(base, seeds), seeds, progress, f"{task}/{robot}")
+            s, eps = run(task, robot, base, seeds, progress, f"{task}/{robot}")
             result["tasks"][f"{task}/{robot}"] = s
             per_episode[f"{task}/{robot}"] = eps
             print(f"{task:>10}/{robot:<9} " + "  ".join(f"{k}={fmt(s[k])}" for k in KEYS[:5]), flush=True)
         for conv, task in CONVENTIONS.items():
-            s, eps = run(task, robot, EpisodeSeededBase(base, seeds), seeds, progress, f"{task}/{robot}")
+            s, eps = run(task, robot, base, seeds, progress, f"{task}/{robot}")
             ref = per_episode[f"Corridor5/{robot}"]
             same = all(a["success"] == b["success"] and a["steps"] == b["steps"] for a, b in zip(eps, ref, strict=True))
             s["same_episodes_as_corridor5"] = same
@@ -143,7 +120,7 @@ def main() -> None:
             s, _ = run("Square30", "holonomic", DeterministicExpert(load_expert(p)), seeds, progress, Path(p).name)
             experts[p] = s
             print(f"Square30 expert {p}: success={fmt(s['success_rate'])}", flush=True)
-        sb, _ = run("Square30", "holonomic", EpisodeSeededBase(base, seeds), seeds, progress, "Square30/base")
+        sb, _ = run("Square30", "holonomic", base, seeds, progress, "Square30/base")
         mean_expert = float(np.mean([s["success_rate"] for s in experts.values()])) if experts else None
         gap = None if mean_expert is None else sb["success_rate"] - mean_expert
         result["square30"] = {

@@ -58,7 +58,7 @@ def test_bench_env_json():
     [
         (["evaluate", "--task", "Nowhere"], "unknown task 'Nowhere'"),
         (["evaluate", "--task", "Circle15", "--policy", "teleport"], "unknown policy 'teleport'"),
-        (["evaluate", "--task", "Circle15", "--episodes", "9999"], "episodes must be in 1..500"),
+        (["evaluate", "--task", "Circle15", "--episodes", "9999"], "episodes must be in 1..1000"),
         (["evaluate", "--task", "Circle15", "--robot", "tank"], "unknown robot 'tank'"),
     ],
 )

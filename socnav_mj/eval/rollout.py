@@ -21,6 +21,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from socnav_mj.eval.suites import eval_noise_seed
+
 try:
     from tqdm.auto import tqdm
 except ImportError:  # pragma: no cover
@@ -45,11 +47,43 @@ class Episode:
     ped_trajectories: np.ndarray | None = None  # (T+1, N, 2)
 
 
+class EpisodeSeeded:
+    """A stochastic policy (one drawing from a `generator`, e.g. the base's w ~ N(0, I)) whose
+    generator is re-seeded from each episode's case seed (`eval_noise_seed`).
+
+    An episode's result then depends on its seed alone, not on which episodes ran before it in
+    the same process: any seed list, any order, any split gives the same per-episode results.
+    """
+
+    def __init__(self, policy) -> None:
+        self.policy = policy
+        self.name = getattr(policy, "name", type(policy).__name__)
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def seed_episode(self, env_seed: int) -> None:
+        self.policy.generator.manual_seed(eval_noise_seed(env_seed))
+
+    def act(self, obs):
+        return self.policy.act(obs)
+
+
+def episode_seeded(policy):
+    """`policy` wrapped in `EpisodeSeeded` when it draws from a generator, else itself."""
+    if isinstance(policy, EpisodeSeeded) or getattr(policy, "generator", None) is None:
+        return policy
+    return EpisodeSeeded(policy)
+
+
 def run_episode(env, policy, seed: int, record: bool = False, gamma: float = 0.9) -> Episode:
-    """One episode of `policy` (an object with `act(obs)` and `reset()`) on case `seed`."""
+    """One episode of `policy` (an object with `act(obs)` and `reset()`, and optionally
+    `seed_episode(seed)`, called after reset) on case `seed`."""
     base = env.unwrapped
     obs, info = env.reset(seed=seed)
     policy.reset()
+    if hasattr(policy, "seed_episode"):
+        policy.seed_episode(seed)
     task = base.task
     dt = base.config.control_dt
     v_pref = task.max_speed
@@ -115,6 +149,27 @@ def evaluate(
     episodes = [run_episode(env, policy, s, record=record) for s in it]
     env.close()
     return summarize(episodes), episodes
+
+
+def evaluate_on_seeds(
+    task: str,
+    policy,
+    seeds: Iterable[int],
+    robot: str | None = None,
+    dynamics: str | None = None,
+    progress: bool = True,
+    desc: str = "evaluate",
+    record: bool = False,
+) -> tuple[dict, list[Episode]]:
+    """The one evaluation path of `socnav-mj evaluate` and the experiment scripts: `policy` on
+    `task` (any name form `load_config` takes) over `seeds`, a stochastic policy's noise drawn per
+    episode from that episode's seed (`episode_seeded`). Returns (summary, episodes)."""
+    from socnav_mj.gym import SocNavEnv
+
+    overrides = {k: v for k, v in dict(robot=robot, dynamics=dynamics).items() if v is not None}
+    SocNavEnv(task=task, **overrides).close()  # a bad task or override fails before any episode
+    return evaluate(lambda: SocNavEnv(task=task, **overrides), episode_seeded(policy), seeds,
+                    progress=progress, desc=desc, record=record)
 
 
 def summarize(episodes: list[Episode]) -> dict:

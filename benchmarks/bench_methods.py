@@ -133,8 +133,9 @@ def main() -> None:
         try:
             r = measure(m, base, a.episodes, a.learning_starts)
         except Exception as e:  # noqa: BLE001 - one broken method must not hide the others' numbers
-            r = {"status": f"failed: {type(e).__name__}: {e}",
-                 "traceback": traceback.format_exc(limit=3)}
+            here = f"{ROOT}{os.sep}"  # the results name files relative to the repository
+            r = {"status": f"failed: {type(e).__name__}: {e}".replace(here, ""),
+                 "traceback": traceback.format_exc(limit=3).replace(here, "")}
         runs.setdefault(m, []).append(r)
     # the shipped base's own episode length; a random-weight base's episodes say nothing about it
     ok_ref = [r for r in runs[REFERENCE] if r.get("status") == "ok"]

@@ -416,8 +416,15 @@ class DiffusionPolicy(nn.Module):
         min_std: float = MIN_STD,
         min_sampling_std: float | None = None,
         randn_clip: float | None = None,
+        start: int = 0,
+        stop: int | None = None,
     ) -> tuple[Tensor, Tensor, Tensor]:
         """Stochastic DDIM chain with per-transition log-probs.
+
+        ``start``/``stop`` run only DDIM steps start..stop−1 from ``noise`` taken as the latent entering
+        step ``start`` (a partial chain: DPPO runs its early steps with the frozen base and the rest with
+        a fine-tuned copy); chain and logprobs then have stop−start (+1) entries, and ``action`` is a real
+        action only when stop is K.
 
         Each step samples x_{k−1} = μ_θ + max(η·σ_k, min_sampling_std)·z (min_sampling_std defaults to
         min_std; DPPO's Furniture configs use 0.04 with min_std 0.1) and scores it under N(μ_θ, max(η·σ_k,
@@ -433,7 +440,7 @@ class DiffusionPolicy(nn.Module):
         x = self._initial_noise(cond, noise, generator)
         cond_h, time_h = self._step_features(cond)  # (B, H), (K, H)
         chain, logprobs = [x], []
-        for k in range(self.num_inference_steps):
+        for k in range(start, self.num_inference_steps if stop is None else stop):
             mean, sigma = self._step(x, cond_h + time_h[k], k, eta)
             z = torch.randn(x.shape, generator=generator, device=x.device, dtype=x.dtype)
             if randn_clip is not None:
@@ -445,14 +452,17 @@ class DiffusionPolicy(nn.Module):
         action = self.normalizer.unnormalize(x.clamp(-1.0, 1.0))
         return action, chain_t, torch.stack(logprobs, dim=1)
 
-    def chain_logprob(self, obs: Obs, chain: Tensor, eta: float = 1.0, min_std: float = MIN_STD) -> Tensor:
+    def chain_logprob(self, obs: Obs, chain: Tensor, eta: float = 1.0, min_std: float = MIN_STD,
+                      start: int = 0) -> Tensor:
         """Log-probs (B, K) of a stored chain (B, K+1, A) under the current weights (differentiable).
 
         All K transitions go through the denoiser as one (B·K)-row batch; the encoder runs once.
+        With ``start`` > 0 the chain holds the latents from step ``start`` on, (B, K−start+1, A), and
+        the result their K−start log-probs (the partial chains of ``sample_with_logprob``).
         """
         if min_std <= 0.0:
             raise ValueError(f"min_std must be > 0 (the last DDIM step has σ=0), got {min_std}")
-        k_steps, a = self.num_inference_steps, self.action_dim
+        k_steps, a = self.num_inference_steps - start, self.action_dim
         if chain.ndim != 3 or chain.shape[1:] != (k_steps + 1, a):
             raise ValueError(f"chain has shape {tuple(chain.shape)}, expected (B, {k_steps + 1}, {a})")
         cond = self.encode(obs)  # (B, C)
@@ -462,9 +472,9 @@ class DiffusionPolicy(nn.Module):
         chain = chain.to(dtype=cond.dtype, device=cond.device)
         x_from = chain[:, :-1].reshape(batch * k_steps, a)  # (B·K, A)
         x_to = chain[:, 1:].reshape(batch * k_steps, a)
-        idx = torch.arange(k_steps, device=cond.device).repeat(batch)  # (B·K,) step index per row
+        idx = torch.arange(start, start + k_steps, device=cond.device).repeat(batch)  # (B·K,) step per row
         cond_h, time_h = self._step_features(cond)  # (B, H), (K, H)
-        features = cond_h.repeat_interleave(k_steps, dim=0) + time_h.repeat(batch, 1)  # (B·K, H)
+        features = cond_h.repeat_interleave(k_steps, dim=0) + time_h[start:].repeat(batch, 1)  # (B·K, H)
         mean, sigma = self._step(x_from, features, idx, eta)
         logp = _gaussian_logprob(x_to, mean, sigma.clamp(min=min_std).expand_as(x_to))  # (B·K,)
         return logp.view(batch, k_steps)

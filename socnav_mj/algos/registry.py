@@ -80,6 +80,8 @@ METHODS: dict[str, Method] = {
         Method("policy_decorator", "socnav_mj.algos.policy_decorator:PolicyDecoratorConfig",
                "socnav_mj.algos.policy_decorator:PolicyDecoratorAgent", "policy_decorator",
                learns_from="replay", role="adaptation", needs_base=True),
+        Method("dppo", "socnav_mj.algos.dppo:DPPOConfig", "socnav_mj.algos.dppo:DPPOAgent", "dppo",
+               learns_from="rollouts", role="adaptation", needs_base=True),
     )
 }
 

@@ -27,10 +27,12 @@ Why it looks like this:
   offsets and continues bit-identically (tests/test_adapt.py kills a run and compares parameters).
 - The base's checksum is asserted at every checkpoint and at the end.
 - `--method` picks an adaptation method of socnav_mj.algos.registry (residual RL, Policy Decorator,
-  DPPO plug in there); this loop feeds replay minibatches, so a method that learns from rollouts is
-  refused by name. Its config is baselines/<method>.toml, then `--preset NAME`, then
-  `--set key=value`; the resolved config is recorded and compared on resume (not the spelling of
-  the flags).
+  DPPO plug in there). A method that learns from replay gets the minibatches above; one that learns
+  from rollouts (DPPO) collects whole episodes with its exploration policy and updates after every
+  `episodes_per_update` of them (socnav_mj.pipeline.rollouts), with the same seeds, paired base
+  reference, CSV columns and checkpoints. Its config is baselines/<method>.toml, then
+  `--preset NAME`, then `--set key=value`; the resolved config is recorded and compared on resume
+  (not the spelling of the flags).
 """
 
 from __future__ import annotations
@@ -127,11 +129,8 @@ class MethodSpec:
 
 
 def method_spec(name: str) -> MethodSpec:
-    """The registry's adaptation method `name`, refused unless this loop can feed it (replay)."""
+    """The registry's adaptation method `name` (replay: `_Loop`; rollouts: `RolloutLoop`)."""
     method = get_method(name, "adaptation")
-    if method.learns_from != "replay":
-        raise ValueError(f"method {name!r} learns from {method.learns_from}: not supported by this "
-                         "loop yet (socnav-mj adapt feeds off-policy replay minibatches)")
     return MethodSpec(make_config=method.make_config,
                       make_agent=lambda base, cfg, seed: method.make_agent(cfg, seed, base=base),
                       config_cls=method.config_cls(), learns_from=method.learns_from)
@@ -244,6 +243,10 @@ class _Loop:
     @property
     def learning(self) -> bool:
         return len(self.replay) >= max(self.cfg.learning_starts, self.cfg.batch_size)
+
+    @property
+    def phase(self) -> str:
+        return "learn" if self.total_steps >= self.cfg.learning_starts else "warmup"
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         t0 = time.perf_counter()
@@ -364,6 +367,13 @@ def _make_env(s: AdaptSettings) -> gymnasium.Env:
     return SocNavEnv(task=s.task, **overrides)
 
 
+def _rollout_learner(agent: Any, seed: int) -> tuple[Any, Any]:
+    from socnav_mj.pipeline.rollouts import RolloutBuffer, RolloutLoop
+
+    buffer = RolloutBuffer()
+    return buffer, RolloutLoop(agent, buffer, seed)
+
+
 def load_base(path: str | None):
     """The frozen base (`BasePolicy`); the shipped one when `path` is None."""
     from socnav_mj.policies import load_base_policy
@@ -397,9 +407,12 @@ def adapt_seed(
     agent = spec.make_agent(base, cfg, seed)
     env = _make_env(settings)
     n_slots = env.unwrapped.task.num_slots
-    replay = ReplayBuffer(cfg.buffer_size, n_slots, action_dim=int(env.action_space.shape[0]),
-                          extra_dims=getattr(agent, "replay_extras", None))
-    loop = _Loop(agent, replay, seed)
+    if spec.learns_from == "rollouts":  # on-policy: whole episodes, then an update
+        replay, loop = _rollout_learner(agent, seed)
+    else:
+        replay = ReplayBuffer(cfg.buffer_size, n_slots, action_dim=int(env.action_space.shape[0]),
+                              extra_dims=getattr(agent, "replay_extras", None))
+        loop = _Loop(agent, replay, seed)
     ckpt_path = run_dir / "checkpoint.pt"
     config = {
         "settings": dataclasses.asdict(settings),
@@ -466,7 +479,7 @@ def adapt_seed(
         while episode < settings.episodes:
             env_seed = train_seed(seed, episode)
             record = episode >= settings.episodes - settings.traj_window
-            phase = "learn" if loop.total_steps >= cfg.learning_starts else "warmup"
+            phase = loop.phase
             loop.episode_diag, loop.noise_norms = [], []
             # warm-up steps draw the base reference's own noise stream (common random numbers): a
             # warm-up episode *is* the base episode, so warm-up windows differ from the base by 0

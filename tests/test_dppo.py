@@ -245,3 +245,16 @@ def test_config_is_recorded_and_load_agent_rebuilds_dppo(reference) -> None:
     assert isinstance(agent, DPPOAgent) and agent.n_updates == 2
     a = agent.act({k: v[0].numpy() for k, v in obs_batch(1).items()})
     assert a.shape == (2,) and np.abs(a).max() <= 1.0
+
+
+def test_a_rollouts_method_without_the_rollout_interface_is_refused_before_any_file(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from socnav_mj.algos import registry
+
+    fake = registry.Method("fake", "socnav_mj.algos.dsrl:DSRLConfig", "socnav_mj.algos.dsrl:DSRLAgent",
+                           "dsrl", learns_from="rollouts", role="adaptation", needs_base=True)
+    monkeypatch.setitem(registry.METHODS, "fake", fake)
+    s = AdaptSettings(task="Corridor5KeepRight", method="fake", robot="holonomic", episodes=1)
+    with pytest.raises(ValueError, match=r"DSRLAgent cannot learn from rollouts: .*agent.explore\(\)"):
+        adapt_seed(s, 0, tmp_path / "seed_0", progress=False, base=tiny_base())
+    assert not (tmp_path / "seed_0").exists()

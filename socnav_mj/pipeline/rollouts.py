@@ -88,6 +88,11 @@ class RolloutLoop:
     """State of one run seed of an on-policy method: agent, rollout buffer, counters, timers."""
 
     def __init__(self, agent: Any, buffer: RolloutBuffer, seed: int) -> None:
+        missing = [f"agent.{m}()" for m in ("explore", "update") if not callable(getattr(agent, m, None))]
+        missing += [] if hasattr(agent.cfg, "episodes_per_update") else ["cfg.episodes_per_update"]
+        if missing:
+            raise ValueError(f"{type(agent).__name__} cannot learn from rollouts: it has no "
+                             f"{', '.join(missing)} (socnav_mj.pipeline.rollouts)")
         self.agent, self.buffer = agent, buffer
         self.cfg = agent.cfg
         self.np_rng = np.random.default_rng(seed)  # unused by DPPO; saved with the global RNGs

@@ -91,9 +91,12 @@ def test_a_failed_run_is_reported_and_the_others_finish(tmp_path: Path,
     (broken / "checkpoint.pt").write_bytes(b"not a checkpoint")  # resumed, and adapt refuses it
     rc = cli_main(["compare", "--methods", "dsrl", "--tasks", TASK, "--seeds", "1", "0",
                    "--episodes", "2", "--window", "2", "--robot", "holonomic", "--base", str(base),
-                   "--out", str(out), "--no-progress", "--json", *SETS])
-    result = json.loads(capsys.readouterr().out)
+                   "--out", str(out), "--json", *SETS])
+    captured = capsys.readouterr()
+    result = json.loads(captured.out)
     assert rc == 1
+    # the progress bar (stderr) counts runs and the episodes logged: seed 0's 2 of the grid's 4
+    assert "compare 2/2 runs" in captured.err and "2/4" in captured.err and "failed=1" in captured.err
     assert [e["run"] for e in result["failed"]] == [f"dsrl/{TASK}/seed_1"]
     assert result["failed"][0]["rc"] != 0 and result["failed"][0]["tail"]
     assert [e["run"] for e in result["finished"]] == [f"dsrl/{TASK}/seed_0"]  # ran after the failure

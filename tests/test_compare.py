@@ -261,3 +261,23 @@ def test_analyse_only_on_an_empty_folder_is_a_clear_error(tmp_path: Path,
     err = capsys.readouterr().err
     assert "no finished run" in err and "dsrl" in err
     assert list((tmp_path / "empty").iterdir()) == []
+
+
+def test_analyse_only_reads_finished_runs_and_notes_the_rest(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    for s in (0, 1):
+        write_seed(tmp_path, "dsrl", s)
+    write_seed(tmp_path, "residual", 0, fail={0, 1})
+    unfinished = tmp_path / "residual" / TASK / "seed_1"
+    write_seed(tmp_path, "residual", 1)
+    (unfinished / "checkpoint.pt").unlink()  # logs without a checkpoint: not read
+    rc = cli_main(["compare", "--methods", "dsrl", "residual", "policy_decorator", "--tasks", TASK,
+                   "--seeds", "0", "1", "--window", str(WINDOW), "--out", str(tmp_path),
+                   "--analyse-only", "--json"])
+    result = json.loads(capsys.readouterr().out)
+    assert rc == 0 and "finished" not in result  # nothing was run
+    assert any("residual" in n and "seeds [1]" in n for n in result["notes"])
+    assert any("policy_decorator" in n for n in result["notes"])
+    summary = json.loads((tmp_path / "summary.json").read_text())["summary"]
+    assert summary["residual"][TASK]["seeds"] == [0] and summary["policy_decorator"] == {}
+    assert result["orderings"][TASK]["b"]["methods"]["residual"]["worst"] == -1.0

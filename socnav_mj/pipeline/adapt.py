@@ -176,6 +176,11 @@ class AdaptSettings:
     checkpoint_every: int = 0  # also checkpoint every this-many episodes (0: off)
     threads: int = 1
 
+    def __post_init__(self) -> None:
+        from socnav_mj.tasknames import canonical_task
+
+        self.task = canonical_task(self.task)  # config.json's one name for any spelling
+
     def method_overrides(self) -> dict[str, Any]:
         ov = dict(self.overrides)
         if self.update_schedule is not None:

@@ -24,7 +24,13 @@ import torch
 
 from socnav_mj._paths import ASSETS_DIR, from_portable, portable_path
 from socnav_mj.argtypes import Distinct, nonneg_int, positive_int
-from socnav_mj.pipeline.collect import CollectSpec, collect, resolve_expert, sha256_file
+from socnav_mj.pipeline.collect import (
+    CollectSpec,
+    collect,
+    normalize_task,
+    resolve_expert,
+    sha256_file,
+)
 from socnav_mj.pipeline.common import (
     PipelineError,
     atomic_write,
@@ -78,6 +84,7 @@ def build_base(
     progress: bool = True, command: Sequence[str] | None = None, num_pedestrians: int | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) the three stages; returns a summary that is also written to `<out>/build.json`."""
+    task = normalize_task(task)  # one recorded name for any spelling
     if algo not in ("qsm", "sac"):
         raise ValueError(f"--algo must be qsm or sac, got {algo!r}")
     if not seeds or len(set(seeds)) != len(seeds):

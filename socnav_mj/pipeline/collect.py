@@ -341,6 +341,7 @@ class CollectSpec:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         if self.num_envs < 1 or self.shard_size < 1:
             raise ValueError("num_envs and shard_size must be >= 1")
+        object.__setattr__(self, "task", normalize_task(self.task))  # the manifest's one name
         last = collect_seed(self.seed, self.episodes - 1)
         first = collect_seed(self.seed, 0)
         reserved = set(VAL_SEEDS) | set(TEST_SEEDS)
@@ -349,13 +350,15 @@ class CollectSpec:
 
 
 def normalize_task(task: str) -> str:
-    """'Square30', 'Square30-v0' or 'socnav_mj/Square30-v0' -> 'Square30'."""
-    from socnav_mj.gym import TASK_IDS
+    """Any spelling `load_config` takes ('square30', 'socnav_mj/Square30-v0') -> the one recorded
+    name (`canonical_task`), so a resume spelled differently is the same run."""
+    from socnav_mj.suite.config import TaskConfigError
+    from socnav_mj.tasknames import canonical_task
 
-    name = task.removeprefix("socnav_mj/").removesuffix("-v0")
-    if name not in TASK_IDS.values():
-        raise PipelineError(f"unknown task {task!r}; choose one of {sorted(TASK_IDS.values())}")
-    return name
+    try:
+        return canonical_task(task)
+    except TaskConfigError as exc:
+        raise PipelineError(str(exc)) from None
 
 
 def _env_factory(spec: CollectSpec) -> Callable[[], Any]:

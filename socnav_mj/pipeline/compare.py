@@ -557,8 +557,25 @@ def write_outputs(out: Path, methods: Sequence[str], tasks: Sequence[str], seeds
 # ---------------------------------------------------------------------------------------------------------
 # CLI
 # ---------------------------------------------------------------------------------------------------------
+def canonical_tasks(tasks: Sequence[str]) -> list[str]:
+    """Each task's one recorded name (`canonical_task`: any spelling, one run folder); an unknown
+    name is kept as given, for `validate` to report with the others."""
+    from socnav_mj.tasknames import canonical_task
+
+    out = []
+    for t in tasks:
+        try:
+            out.append(canonical_task(t))
+        except ValueError:
+            out.append(t)
+    return out
+
+
 def compare(args: argparse.Namespace) -> dict[str, Any]:
     out = Path(args.out)
+    args.tasks = canonical_tasks(args.tasks)
+    if len(set(args.tasks)) != len(args.tasks):
+        raise CompareError(f"--tasks names one task twice (as {args.tasks})")
     overrides = validate(args.methods, args.tasks, args.robot, args.base, args.set,
                          check_configs=not args.analyse_only)
     report: dict[str, Any] = {}

@@ -107,21 +107,24 @@ def train_episode_seed(seed: int, episode: int) -> int:
 
 
 def normalize_task(task: str) -> str:
-    """'Square30', 'Square30-v0' or 'socnav_mj/Square30-v0' -> 'Square30'."""
-    from socnav_mj.gym import TASK_IDS
+    """Any spelling `load_config` takes ('square30', 'socnav_mj/Square30-v0') -> the one recorded
+    name (`canonical_task`), so a resume spelled differently is the same run."""
+    from socnav_mj.suite.config import TaskConfigError
+    from socnav_mj.tasknames import canonical_task
 
-    name = task.removeprefix("socnav_mj/").removesuffix("-v0")
-    if name not in TASK_IDS.values():
-        raise PipelineError(f"unknown task {task!r}; choose one of {sorted(TASK_IDS.values())}")
-    return name
+    try:
+        return canonical_task(task)
+    except TaskConfigError as exc:
+        raise PipelineError(str(exc)) from None
 
 
 def make_env(task: str, robot: str) -> Any:
     import gymnasium
 
     import socnav_mj  # noqa: F401  (registers the ids)
+    from socnav_mj.tasknames import task_env_id
 
-    return gymnasium.make(f"socnav_mj/{task}-v0", robot=robot)
+    return gymnasium.make(task_env_id(task), robot=robot)
 
 
 # ---------------------------------------------------------------- hyperparameter overrides

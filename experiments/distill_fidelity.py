@@ -47,13 +47,13 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
-    base_path = Path(args.base) if args.base else args.out / "base.pt"
+    base_path = Path(args.base) if args.base else args.out / "distill" / "base.pt"
     spec = DistillSpec(steps=args.steps, embed_dim=args.embed_dim, gat_heads=args.heads,
                        gat_layers=args.gat_layers, hidden_dim=args.hidden, num_layers=args.layers)
     train_info = None
     if args.base is None:
         resume = (args.out / "distill" / "state.pt").is_file()  # --resume needs a checkpoint
-        train_info = distill(args.data, base_path, spec, run_dir=args.out / "distill", resume=resume,
+        train_info = distill(args.data, args.out / "distill", spec, resume=resume,
                              progress=sys.stderr.isatty())
     base = load_base_policy(base_path, seed=0)
     pool = load_pool(args.data, spec.val_fraction, spec.seed)

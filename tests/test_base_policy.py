@@ -38,10 +38,9 @@ def _tiny_trained(tmp: Path) -> Path:
     env = _env_factory(spec)()
     experts = [resolve_expert("ref:orca", env)]
     env.close()
-    collect(experts, tmp / "d.npz", spec, progress=False)
-    distill([tmp / "d.npz"], tmp / "b.pt", DistillSpec(steps=100, **TINY), run_dir=tmp / "run",
-            progress=False)
-    return tmp / "b.pt"
+    collect(experts, tmp / "data", spec, progress=False)
+    distill([tmp / "data"], tmp / "run", DistillSpec(steps=100, **TINY), progress=False)
+    return tmp / "run" / "base.pt"
 
 
 @pytest.fixture(scope="module", params=["tiny", "shipped"])

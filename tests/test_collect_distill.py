@@ -28,17 +28,25 @@ from socnav_mj.pipeline.collect import (
     resolve_expert,
 )
 from socnav_mj.pipeline.collect import register as register_collect
-from socnav_mj.pipeline.common import PipelineError
+from socnav_mj.pipeline.common import ConfigMismatchError, PipelineError, RunDirError
 from socnav_mj.pipeline.distill import DistillSpec, distill, load_pool
 from socnav_mj.pipeline.distill import register as register_distill
 from socnav_mj.policies import load_base_policy
 
 torch.set_num_threads(1)
 SMALL = dict(task="Circle15", robot="holonomic", num_pedestrians=5)
+ORCA_EPISODES = 36  # enough successes (>= 10) for a held-out split
 
 
 def _spec(**kw) -> CollectSpec:
     return CollectSpec(**{**SMALL, "episodes": 16, "num_envs": 3, "shard_size": 6, **kw})
+
+
+class Still:
+    """A stand-in expert that never moves, so it never succeeds (whatever the crowd does)."""
+
+    def act(self, obs: dict) -> np.ndarray:
+        return np.zeros(2, np.float32)
 
 
 def _experts(spec: CollectSpec, names=("orca",)) -> list[Expert]:
@@ -51,10 +59,12 @@ def _experts(spec: CollectSpec, names=("orca",)) -> list[Expert]:
 
 @pytest.fixture(scope="module")
 def orca_data(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("data") / "orca.npz"
-    spec = _spec(episodes=24)
+    out = tmp_path_factory.mktemp("data") / "orca"
+    spec = _spec(episodes=ORCA_EPISODES)
     collect(_experts(spec), out, spec, progress=False)
-    return out
+    ds = out / "dataset.npz"
+    assert load_dataset(ds).arrays["ep_kept"].sum() >= 10, "distill holds out episodes from 10 on"
+    return ds
 
 
 # ------------------------------------------------------------------------------------- collect
@@ -84,18 +94,18 @@ def test_collect_keeps_only_successful_episodes(orca_data: Path) -> None:
 def test_collect_metadata_and_seeds(orca_data: Path) -> None:
     ds = load_dataset(orca_data)
     m, a = ds.metadata, ds.arrays
-    assert (m["task"], m["robot"], m["seed"], m["episodes_per_expert"]) == ("Circle15", "holonomic", 0, 24)
+    assert (m["task"], m["robot"], m["seed"], m["episodes_per_expert"]) == ("Circle15", "holonomic", 0, ORCA_EPISODES)
     (e,) = m["experts"]
-    assert (e["path"], e["kind"], e["tried"], e["kept"]) == ("ref:orca", "reference", 24, int(a["ep_kept"].sum()))
+    assert (e["path"], e["kind"], e["tried"], e["kept"]) == ("ref:orca", "reference", ORCA_EPISODES, int(a["ep_kept"].sum()))
     assert {"torch", "numpy", "mujoco", "navground"} <= set(m["versions"])
-    assert a["ep_seed"].tolist() == [collect_seed(0, i) for i in range(24)]
+    assert a["ep_seed"].tolist() == [collect_seed(0, i) for i in range(ORCA_EPISODES)]
     assert not set(a["ep_seed"].tolist()) & (set(TEST_SEEDS) | set(VAL_SEEDS))
     assert collect_seed(0, 0) > 2000 + 10 * 1_000_000  # beyond pretrain's training cases of seeds < 10
 
 
 def test_collect_is_independent_of_lanes_and_shards(tmp_path: Path) -> None:
-    a1 = tmp_path / "a.npz"
-    a2 = tmp_path / "b.npz"
+    a1 = tmp_path / "a"
+    a2 = tmp_path / "b"
     s1, s2 = _spec(num_envs=1, shard_size=16), _spec(num_envs=4, shard_size=5)
     collect(_experts(s1, ("orca", "straight")), a1, s1, progress=False)
     collect(_experts(s2, ("orca", "straight")), a2, s2, progress=False)
@@ -107,38 +117,74 @@ def test_collect_is_independent_of_lanes_and_shards(tmp_path: Path) -> None:
 
 def test_collect_resumes_after_a_crash(tmp_path: Path) -> None:
     spec = _spec()
-    ref = tmp_path / "ref.npz"
+    ref = tmp_path / "ref"
     collect(_experts(spec), ref, spec, progress=False)
 
     class Boom(RuntimeError):
         pass
 
     crashing = _experts(spec)[0]
-    calls = {"n": 0}
-    act = crashing.policy.act
+    starts = {"n": 0}
+    act, reset = crashing.policy.act, getattr(crashing.policy, "reset", None)
+
+    def counting_reset() -> None:  # Expert.reset calls it at every episode start
+        starts["n"] += 1
+        if callable(reset):
+            reset()
 
     def flaky(obs):
-        calls["n"] += 1
-        if calls["n"] > 150:  # inside the 2nd or 3rd shard
+        if starts["n"] > spec.shard_size + 1:  # inside the 2nd shard, whatever the episode lengths
             raise Boom
         return act(obs)
 
-    crashing.policy.act = flaky
-    out = tmp_path / "x.npz"
+    crashing.policy.act, crashing.policy.reset = flaky, counting_reset
+    out = tmp_path / "x"
     with pytest.raises(Boom):
         collect([crashing], out, spec, progress=False)
-    parts = out.with_name(out.name + ".parts")
-    assert not out.exists() and any(parts.glob("e00_s*.json")), "finished shards must survive"
-    summary = collect(_experts(spec), out, spec, progress=False)
+    parts = out / "parts"
+    assert not (out / "dataset.npz").exists() and any(parts.glob("e00_s*.json")), \
+        "finished shards must survive"
+    before = sorted(p.name for p in parts.iterdir())
+    with pytest.raises(RunDirError, match="already holds"):  # a fresh start over the shards
+        collect(_experts(spec), out, spec, progress=False)
+    assert sorted(p.name for p in parts.iterdir()) == before
+    summary = collect(_experts(spec), out, spec, progress=False, resume=True)
     assert summary["env_steps_this_run"] < sum(load_dataset(ref).arrays["ep_steps"])  # shards reused
-    assert not parts.exists()
+    assert not parts.exists() and (out / "manifest.json").is_file()
+    assert sorted(p.name for p in out.iterdir()) == ["dataset.npz", "lock", "manifest.json"]
     r, x = load_dataset(ref).arrays, load_dataset(out).arrays
     for k in r:
         np.testing.assert_array_equal(r[k], x[k], err_msg=k)
     # a finished identical collect is reported, a different one refused
-    assert collect(_experts(spec), out, spec, progress=False)["already_complete"]
-    with pytest.raises(PipelineError, match="other experts/settings"):
-        collect(_experts(spec), out, dataclasses.replace(spec, seed=1), progress=False)
+    assert collect(_experts(spec), out, spec, progress=False, resume=True)["already_complete"]
+    other = dataclasses.replace(spec, seed=1, episodes=2)
+    with pytest.raises(ConfigMismatchError, match=r"other experts/settings .*spec\.seed: run has 0"):
+        collect(_experts(spec), out, other, progress=False, resume=True)
+    with pytest.raises(RunDirError, match="already holds"):
+        collect(_experts(spec), out, other, progress=False)
+    np.testing.assert_array_equal(load_dataset(out).arrays["ep_seed"], r["ep_seed"])  # untouched
+    # --force discards the folder's collect and starts afresh
+    assert collect(_experts(spec), out, other, progress=False, force=True)["episodes_tried"] == 2
+    assert load_dataset(out).metadata["seed"] == 1
+
+
+def test_collect_refuses_a_file_name_and_a_foreign_folder(tmp_path: Path) -> None:
+    spec = _spec(episodes=2)
+    with pytest.raises(ValueError, match="drop the .npz"):  # the former form of --out
+        collect(_experts(spec), tmp_path / "d.npz", spec, progress=False)
+    assert not (tmp_path / "d.npz").exists()
+    other = tmp_path / "pretrain_run"
+    other.mkdir()
+    (other / "config.json").write_text("{}")
+    for force in (False, True):
+        with pytest.raises(RunDirError, match=r"not a collect's \(config.json\)"):
+            collect(_experts(spec), other, spec, progress=False, force=force)
+    assert sorted(p.name for p in other.iterdir()) == ["config.json", "lock"]
+    with pytest.raises(RunDirError, match="no checkpoint manifest.json"):
+        collect(_experts(spec), tmp_path / "fresh", spec, progress=False, resume=True)
+    assert sorted(p.name for p in (tmp_path / "fresh").iterdir()) == ["lock"]
+    with pytest.raises(FileNotFoundError, match="not a collect run folder"):
+        load_dataset(other)
 
 
 def _tamper(src: Path, dst: Path, **changes) -> Path:
@@ -205,10 +251,10 @@ def test_collect_with_a_real_expert_checkpoint(tmp_path: Path) -> None:
     spec = _spec(episodes=6, shard_size=3)
     e1, e2 = resolve_expert(str(tmp_path)), resolve_expert(str(path))
     assert e1.kind == "expert" and e1.sha256 and e1.sha256 == e2.sha256
-    s1 = collect([e1], tmp_path / "a.npz", spec, progress=False)
-    collect([e2], tmp_path / "b.npz", spec, progress=False)
+    s1 = collect([e1], tmp_path / "a", spec, progress=False)
+    collect([e2], tmp_path / "b", spec, progress=False)
     assert e1._batched is True  # QSM acts on the stacked lanes
-    a, b = load_dataset(tmp_path / "a.npz").arrays, load_dataset(tmp_path / "b.npz").arrays
+    a, b = load_dataset(tmp_path / "a").arrays, load_dataset(tmp_path / "b").arrays
     assert s1["experts"][0]["sha256"] == e1.sha256 and s1["episodes_tried"] == 6
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)  # stochastic DDPM, reproducible data
@@ -221,9 +267,9 @@ TINY = dict(batch=32, warmup=10, checkpoint_every=20, log_every=5, embed_dim=8, 
 
 def test_distill_lowers_loss_and_round_trips(orca_data: Path, tmp_path: Path) -> None:
     spec = DistillSpec(steps=150, lr=2e-3, **TINY)
-    out = tmp_path / "base.pt"
-    res = distill([orca_data], out, spec, run_dir=tmp_path / "run", progress=False, command=["x"])
-    assert res["complete"] and res["weights"] == "ema"
+    out = tmp_path / "run" / "base.pt"
+    res = distill([orca_data], tmp_path / "run", spec, progress=False, command=["x"])
+    assert res["complete"] and res["weights"] == "ema" and res["out"] == str(out)
     assert res["loss_final"] < 0.8 * res["loss_first"], res
     policy = load_base_policy(out)
     assert policy.checksum() == res["checksum"]
@@ -240,27 +286,26 @@ def test_distill_lowers_loss_and_round_trips(orca_data: Path, tmp_path: Path) ->
 
 def test_distill_pools_datasets_and_refuses_a_foreign_file(orca_data: Path, tmp_path: Path) -> None:
     spec = _spec(episodes=8, num_pedestrians=3)
-    other = tmp_path / "other.npz"
+    other = tmp_path / "other"
     collect(_experts(spec), other, spec, progress=False)
-    res = distill([orca_data, other], tmp_path / "b.pt", DistillSpec(steps=4, **TINY),
-                  run_dir=tmp_path / "r", progress=False)
+    res = distill([orca_data, other], tmp_path / "r", DistillSpec(steps=4, **TINY),
+                  progress=False)  # a dataset file and a collect run folder
     n = load_dataset(orca_data).steps + load_dataset(other).steps
     assert res["train_rows"] + res["val_rows"] == n  # 5- and 3-slot data pooled (padded)
     np.savez(tmp_path / "foreign.npz", x=np.zeros(3))
     with pytest.raises(ValueError, match="not a socnav_mj dataset"):
-        distill([tmp_path / "foreign.npz"], tmp_path / "c.pt", DistillSpec(steps=2), run_dir=tmp_path / "r2")
+        distill([tmp_path / "foreign.npz"], tmp_path / "r2", DistillSpec(steps=2))
+    assert not (tmp_path / "r2").exists()  # refused before anything was written
 
 
 def test_distill_resume_continues_identically(orca_data: Path, tmp_path: Path) -> None:
     spec = DistillSpec(steps=24, **{**TINY, "checkpoint_every": 5})
-    full = distill([orca_data], tmp_path / "full.pt", spec, run_dir=tmp_path / "full", progress=False)
-    part = distill([orca_data], tmp_path / "part.pt", spec, run_dir=tmp_path / "part", progress=False,
-                   stop_after=13)
-    assert not part["complete"] and not (tmp_path / "part.pt").exists()
+    full = distill([orca_data], tmp_path / "full", spec, progress=False)
+    part = distill([orca_data], tmp_path / "part", spec, progress=False, stop_after=13)
+    assert not part["complete"] and not (tmp_path / "part" / "base.pt").exists()
     with pytest.raises(PipelineError, match="--resume"):
-        distill([orca_data], tmp_path / "part.pt", spec, run_dir=tmp_path / "part", progress=False)
-    done = distill([orca_data], tmp_path / "part.pt", spec, run_dir=tmp_path / "part", progress=False,
-                   resume=True)
+        distill([orca_data], tmp_path / "part", spec, progress=False)
+    done = distill([orca_data], tmp_path / "part", spec, progress=False, resume=True)
     assert done["resumed_from"] == 13 and done["checksum"] == full["checksum"]
     lines = {run: {n: (tmp_path / run / n).read_text().splitlines() for n in ("loss.csv", "val.csv")}
              for run in ("full", "part")}  # fmt: skip
@@ -270,8 +315,8 @@ def test_distill_resume_continues_identically(orca_data: Path, tmp_path: Path) -
     assert [r for r in val_part if not r.startswith("13,")] == val_full  # + the row of the "kill"
     assert val_full[1].split(",")[1] != ""  # held-out losses are logged
     with pytest.raises(PipelineError, match="config.json differs"):
-        distill([orca_data], tmp_path / "part.pt", dataclasses.replace(spec, lr=1e-2),
-                run_dir=tmp_path / "part", resume=True, progress=False)
+        distill([orca_data], tmp_path / "part", dataclasses.replace(spec, lr=1e-2), resume=True,
+                progress=False)
 
 
 
@@ -290,12 +335,12 @@ def test_mirror_pool_adds_each_row_reflected_in_its_own_split(orca_data: Path, t
     # a mirrored run says so in its config; a plain run's config has no "mirror" key (older runs resume)
     tiny = {**TINY, "val_fraction": 0.2}
     for flag in (False, True):
-        distill([orca_data], tmp_path / f"m{flag}.pt", DistillSpec(steps=2, mirror=flag, **tiny),
-                run_dir=tmp_path / f"m{flag}", progress=False)  # fmt: skip
+        distill([orca_data], tmp_path / f"m{flag}", DistillSpec(steps=2, mirror=flag, **tiny),
+                progress=False)  # fmt: skip
     spec_false = json.loads((tmp_path / "mFalse" / "config.json").read_text())["spec"]
     spec_true = json.loads((tmp_path / "mTrue" / "config.json").read_text())["spec"]
     assert "mirror" not in spec_false and spec_true["mirror"] is True
-    assert load_base_policy(tmp_path / "mTrue.pt").metadata["train_rows"] == 2 * plain.train_rows.numel()
+    assert load_base_policy(tmp_path / "mTrue" / "base.pt").metadata["train_rows"] == 2 * plain.train_rows.numel()
 
 
 # ------------------------------------------------------------------------------------- CLI
@@ -308,39 +353,55 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def test_cli_collect_and_distill_print_one_json_object(tmp_path: Path, capsys) -> None:
-    data, ckpt = tmp_path / "d.npz", tmp_path / "b.pt"
+    data, run = tmp_path / "d", tmp_path / "run"
+    ckpt = run / "base.pt"
     args = _parser().parse_args(["collect", "--expert", "ref:orca", "--task", "Circle15",
                                  "--num-pedestrians", "5", "--episodes", "6", "--out", str(data),
                                  "--no-progress", "--json"])  # fmt: skip
     assert args.func(args) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["episodes_tried"] == 6 and out["experts"][0]["path"] == "ref:orca"
-    args = _parser().parse_args(["distill", "--data", str(data), "--out", str(ckpt), "--steps", "3",
-                                 "--batch", "8", "--run-dir", str(tmp_path / "run"), "--no-progress",
-                                 "--json"])  # fmt: skip
+    assert out["out"] == str(data / "dataset.npz")
+    args = _parser().parse_args(["distill", "--data", str(data), "--out", str(run), "--steps", "3",
+                                 "--batch", "8", "--no-progress", "--json"])  # fmt: skip
     assert args.func(args) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["complete"] and load_base_policy(ckpt).checksum() == out["checksum"]
     assert load_base_policy(ckpt).metadata["command"][:2] == ["socnav-mj", "distill"]
     assert "--hidden-dim" not in load_base_policy(ckpt).metadata["command"]  # defaults stay implicit
-    wide = tmp_path / "wide.pt"
+    # the recorded command is one of this CLI: it parses, naming the same data and folder
+    again = _parser().parse_args(load_base_policy(ckpt).metadata["command"][1:])
+    assert (again.data, again.out, again.steps) == ([str(data)], str(run), 3)
+    wide = tmp_path / "wide"
     args = _parser().parse_args(["distill", "--data", str(data), "--out", str(wide), "--steps", "2",
-                                 "--batch", "8", "--run-dir", str(tmp_path / "run_wide"), "--hidden-dim", "48",
+                                 "--batch", "8", "--hidden-dim", "48",
                                  "--num-layers", "2", "--no-progress", "--json"])  # fmt: skip
     assert args.func(args) == 0
     capsys.readouterr()
-    base = load_base_policy(wide)
+    base = load_base_policy(wide / "base.pt")
     assert base.policy.config.hidden_dim == 48 and base.policy.config.num_layers == 2
     command = base.metadata["command"]
     assert command[command.index("--hidden-dim") + 1] == "48" and command[command.index("--num-layers") + 1] == "2"
     assert "--mirror" not in command
-    args = _parser().parse_args(["distill", "--data", str(data), "--out", str(tmp_path / "m.pt"), "--steps", "2",
-                                 "--batch", "8", "--run-dir", str(tmp_path / "run_m"), "--mirror", "--no-progress",
+    args = _parser().parse_args(["distill", "--data", str(data), "--out", str(tmp_path / "m"), "--steps", "2",
+                                 "--batch", "8", "--mirror", "--no-progress",
                                  "--json"])  # fmt: skip
     assert args.func(args) == 0
     capsys.readouterr()
-    meta = load_base_policy(tmp_path / "m.pt").metadata
+    meta = load_base_policy(tmp_path / "m" / "base.pt").metadata
     assert "--mirror" in meta["command"] and meta["spec"]["mirror"] is True
+
+
+def test_cli_distill_refuses_the_former_run_dir_and_file_forms(tmp_path: Path, capsys) -> None:
+    with pytest.raises(SystemExit) as e:
+        _parser().parse_args(["distill", "--data", "d", "--out", "b", "--steps", "2",
+                              "--run-dir", str(tmp_path / "r")])  # fmt: skip
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "--run-dir is gone" in err and f"--out {tmp_path / 'r'}" in err, err
+    with pytest.raises(ValueError, match="drop the .pt"):
+        distill([tmp_path / "none.npz"], tmp_path / "b.pt", DistillSpec(steps=2))
+    assert not any(tmp_path.iterdir())
 
 
 # ------------------------------------------------------------------------------------- build-base
@@ -361,9 +422,18 @@ def test_build_base_chains_existing_experts(tmp_path: Path, monkeypatch) -> None
                         episodes_collect=8, steps_distill=5, experts_dir=experts, num_envs=2,
                         distill_args=parsed, export=tmp_path / "ship" / "base.pt", progress=False)
     assert [e["source"] for e in res["experts"]] == ["existing", "existing"]
-    assert [Path(d).name for d in res["datasets"]] == ["qsm_s0.npz", "qsm_s1.npz"]
+    build = tmp_path / "build"
+    assert res["datasets"] == [str(build / "data" / f"qsm_s{s}" / "dataset.npz") for s in (0, 1)]
     base = load_base_policy(tmp_path / "ship" / "base.pt")
     assert base.checksum() == res["distill"]["checksum"]
+    assert load_base_policy(build / "base.pt").checksum() == base.checksum()
+    assert load_base_policy(build / "distill" / "base.pt").checksum() == base.checksum()
+    # every stage records a command of this CLI that runs it alone into the same folder
+    dcmd = _parser().parse_args(base.metadata["command"][1:])
+    assert (dcmd.command, dcmd.out) == ("distill", str(build / "distill"))
+    assert dcmd.data == [str(build / "data" / f"qsm_s{s}") for s in (0, 1)]
+    ccmd = _parser().parse_args(load_dataset(dcmd.data[0]).metadata["command"][1:])
+    assert (ccmd.command, ccmd.out, ccmd.num_pedestrians) == ("collect", dcmd.data[0], 5)
     assert [d["path"] for d in base.metadata["datasets"]] == res["datasets"]
     assert json.loads((tmp_path / "ship" / "base.json").read_text())["checksum"] == base.checksum()
     assert json.loads((tmp_path / "build" / "build.json").read_text())["seeds"] == [0, 1]
@@ -393,25 +463,24 @@ def test_build_base_fails_clearly_when_it_must_train(tmp_path: Path, monkeypatch
 def test_experts_that_never_succeed_give_an_empty_dataset_and_a_clear_error(orca_data: Path,
                                                                              tmp_path: Path) -> None:
     spec = _spec(episodes=6)
-    empty = tmp_path / "straight.npz"  # the straight-line robot always collides in this crowd
-    s = collect(_experts(spec, ("straight",)), empty, spec, progress=False)
+    empty = tmp_path / "still"  # a robot that never moves never reaches its goal
+    s = collect([Expert(Still(), "still", None, "object")], empty, spec, progress=False)
     assert (s["episodes_kept"], s["steps"]) == (0, 0) and load_dataset(empty).steps == 0
     with pytest.raises(PipelineError, match="no successful episode in any dataset"):
-        distill([empty], tmp_path / "b.pt", DistillSpec(steps=2, **TINY), run_dir=tmp_path / "r1")
-    res = distill([orca_data, empty], tmp_path / "b.pt", DistillSpec(steps=2, **TINY),
-                  run_dir=tmp_path / "r2", progress=False)  # an expert without successes adds nothing
+        distill([empty], tmp_path / "r1", DistillSpec(steps=2, **TINY))
+    res = distill([orca_data, empty], tmp_path / "r2", DistillSpec(steps=2, **TINY),
+                  progress=False)  # an expert without successes adds nothing
     assert res["train_rows"] + res["val_rows"] == load_dataset(orca_data).steps
-    skipped = load_base_policy(tmp_path / "b.pt").metadata["datasets"][1]
-    assert skipped["path"] == str(empty) and skipped["steps"] == 0 and "skipped" in skipped
+    skipped = load_base_policy(tmp_path / "r2" / "base.pt").metadata["datasets"][1]
+    assert skipped["path"] == str(empty / "dataset.npz") and skipped["steps"] == 0 and "skipped" in skipped
 
 
 def test_build_base_stops_before_distill_when_no_episode_succeeded(tmp_path: Path, monkeypatch) -> None:
     experts = tmp_path / "experts"
     experts.mkdir()
     (experts / "qsm_s0.pt").write_bytes(b"stand-in")
-    straight = _experts(_spec(), ("straight",))[0].policy
     monkeypatch.setattr(bb, "resolve_expert",
-                        lambda path, env=None: Expert(straight, path, "sha", "reference", algo="straight"))
+                        lambda path, env=None: Expert(Still(), path, "sha", "reference", algo="still"))
     with pytest.raises(PipelineError, match="succeeded in 0 of 6 Circle15 episodes"):
         bb.build_base("qsm", [0], tmp_path / "build", task="Circle15", num_pedestrians=5,
                       episodes_collect=6, steps_distill=5, experts_dir=experts, progress=False)

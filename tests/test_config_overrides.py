@@ -95,11 +95,9 @@ def test_commands_refuse_a_bad_set_before_any_work(tmp_path: Path, capsys) -> No
         "--data",
         str(tmp_path / "none.npz"),
         "--out",
-        str(tmp_path / "b.pt"),
+        str(out),
         "--steps",
         "5",
-        "--run-dir",
-        str(out),
         "--no-progress",
     ]
     assert main([*distill, "--set", "ema_max=1.5"]) == 2

@@ -117,19 +117,66 @@ def test_a_second_writer_is_refused_naming_the_lock_and_its_holder(tmp_path: Pat
     assert sorted(str(p.relative_to(out)) for p in out.rglob("*")) == ["lock", "seed_0", "seed_0/lock"]
 
 
-def test_a_second_collect_into_the_same_dataset_is_refused(tmp_path: Path, capsys) -> None:
-    data = tmp_path / "d.npz"
-    parts = tmp_path / "d.npz.parts"
-    parts.mkdir()
-    with open(parts / "lock", "w") as held:
-        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        held.write(f"{os.getpid()}\n")
-        held.flush()
-        assert main(["collect", "--expert", "ref:orca", "--task", "Circle15", "--num-pedestrians", "5",
-                     "--episodes", "2", "--out", str(data), "--no-progress"]) == 2  # fmt: skip
+def collect_args(out: Path, *extra: str) -> list[str]:
+    return ["collect", "--expert", "ref:orca", "--task", "Circle15", "--num-pedestrians", "5",
+            "--episodes", "6", "--envs", "2", "--shard-size", "3", "--out", str(out), "--no-progress",
+            *extra]  # fmt: skip
+
+
+def distill_args(data: Path, out: Path, *extra: str) -> list[str]:
+    return ["distill", "--data", str(data), "--out", str(out), "--steps", "6", "--batch", "8",
+            "--checkpoint-every-steps", "3", "--set", "embed_dim=8", "--hidden-dim", "16",
+            "--no-progress", *extra]  # fmt: skip
+
+
+def hold_lock(folder: Path):
+    """Hold `folder`'s lock as another process running a command there would."""
+    held = open(folder / "lock", "w")  # noqa: SIM115 - closed by the caller
+    fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    held.write(f"{os.getpid()}\n")
+    held.flush()
+    return held
+
+
+def test_collect_then_distill_run_folders_and_a_second_writer_is_refused(tmp_path: Path,
+                                                                         capsys) -> None:
+    data, run = tmp_path / "data", tmp_path / "distill"
+    assert main(collect_args(data)) == 0
+    assert sorted(p.name for p in data.iterdir()) == ["dataset.npz", "lock", "manifest.json"]
+    assert main(distill_args(data, run)) == 0  # --data takes the collect's run folder
+    assert {"base.pt", "config.json", "loss.csv", "val.csv", "state.pt", "lock"} == \
+        {p.name for p in run.iterdir()}
+    from socnav_mj.pipeline.collect import load_dataset
+    from socnav_mj.policies import load_base_policy
+
+    meta = load_base_policy(run / "base.pt").metadata
+    assert [d["path"] for d in meta["datasets"]] == [str(data / "dataset.npz")]
+    assert meta["datasets"][0]["steps"] == load_dataset(data).steps > 0
+    capsys.readouterr()
+    before = {folder: snapshot(folder) for folder in (data, run)}
+    for folder, args in ((data, collect_args(data, "--force")),
+                         (run, distill_args(data, run, "--resume"))):
+        with hold_lock(folder):
+            assert main(args) == 2
+        err = capsys.readouterr().err
+        assert str(folder / "lock") in err and f"pid {os.getpid()}" in err, err
+    # a fresh start into either folder is refused too, and neither was touched
+    assert main(collect_args(data)) == 2 and "already holds" in capsys.readouterr().err
+    assert main(distill_args(data, run)) == 2 and "already holds" in capsys.readouterr().err
+    assert main(distill_args(data, data)) == 2  # the dataset's folder is not distill's
+    assert "is a collect run folder" in capsys.readouterr().err
+    assert {folder: snapshot(folder) for folder in (data, run)} == before
+
+
+def test_a_second_collect_into_the_same_folder_is_refused_before_any_write(tmp_path: Path,
+                                                                           capsys) -> None:
+    data = tmp_path / "d"
+    data.mkdir()
+    with hold_lock(data):
+        assert main(collect_args(data)) == 2
     err = capsys.readouterr().err
-    assert str(parts / "lock") in err and f"pid {os.getpid()}" in err, err
-    assert sorted(p.name for p in parts.iterdir()) == ["lock"] and not data.exists()
+    assert str(data / "lock") in err and f"pid {os.getpid()}" in err, err
+    assert sorted(p.name for p in data.iterdir()) == ["lock"]
 
 
 def test_run_folder_lock_in_process(tmp_path: Path) -> None:
@@ -176,19 +223,25 @@ def test_pretrain_and_distill_resume_without_a_checkpoint_are_refused(tmp_path: 
     spec = CollectSpec(task="Circle15", robot="holonomic", num_pedestrians=5, episodes=6, num_envs=2,
                        shard_size=3)  # fmt: skip
     env = _env_factory(spec)()
-    data = tmp_path / "d.npz"
+    data = tmp_path / "d"
     collect([resolve_expert("ref:orca", env)], data, spec, progress=False)
     env.close()
     dspec = DistillSpec(steps=6, batch=8, checkpoint_every=3, log_every=1, embed_dim=8, hidden_dim=16)
-    distill([data], tmp_path / "b.pt", dspec, run_dir=tmp_path / "dr", progress=False, stop_after=3)
+    distill([data], tmp_path / "dr", dspec, progress=False, stop_after=3)
     with pytest.raises(ConfigMismatchError, match=r"config.json differs .*spec\.lr: run has 0\.0003"):
-        distill([data], tmp_path / "b.pt", dataclasses.replace(dspec, lr=1e-2), run_dir=tmp_path / "dr",
-                progress=False, resume=True)  # fmt: skip
+        distill([data], tmp_path / "dr", dataclasses.replace(dspec, lr=1e-2), progress=False,
+                resume=True)  # fmt: skip
     (tmp_path / "dr" / "state.pt").unlink()
     before = snapshot(tmp_path / "dr")
     with pytest.raises(PipelineError, match="no checkpoint"):
-        distill([data], tmp_path / "b.pt", dspec, run_dir=tmp_path / "dr", progress=False, resume=True)
+        distill([data], tmp_path / "dr", dspec, progress=False, resume=True)
     assert snapshot(tmp_path / "dr") == before
+    # collect: the manifest is its checkpoint; a --resume without one is refused the same way
+    (data / "manifest.json").unlink()
+    before = snapshot(data)
+    assert main([*collect_args(data), "--resume"]) == 2
+    assert snapshot(data) == before
+    assert main([*collect_args(tmp_path / "fresh_data"), "--resume"]) == 2  # nothing to resume
 
 
 # ---------------------------------------------------------- 3. SIGTERM / SIGINT: checkpoint + hint

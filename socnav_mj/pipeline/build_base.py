@@ -5,10 +5,13 @@ The paper compares three bases (Sec. V-C 3): multi-seed QSM (`--algo qsm --seeds
 it exists, so a rerun after a kill continues where it stopped:
 - experts: `assets/policies/experts/<algo>_s<seed>.pt` (or `--experts-dir`) are reused unless `--retrain`;
   otherwise `socnav_mj.pipeline.pretrain` trains `<out>/experts/<algo>_s<seed>/` (resumable);
-- datasets: one per expert, `<out>/data/<algo>_s<seed>.npz` (collect reports a matching file instead of
-  redoing it, and resumes from its shards), so the single-seed base can share seed 0's data;
-- distillation: `<out>/distill/` (resumed), final checkpoint `<out>/base.pt`; `--export PATH` also copies it
-  to PATH with a JSON sidecar (config, metrics, the command that rebuilds it).
+- datasets: one collect run folder per expert, `<out>/data/<algo>_s<seed>/` (dataset.npz; resumed from
+  its shards, and a finished matching one is reported instead of redone), so the single-seed base can
+  share seed 0's data;
+- distillation: the distill run folder `<out>/distill/` (resumed; its `base.pt` is copied to
+  `<out>/base.pt`); `--export PATH` also copies it to PATH with a JSON sidecar (config, metrics, the
+  command that rebuilds it).
+Each stage's record holds the `socnav-mj pretrain|collect|distill` command that runs it alone.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import torch
 from socnav_mj._paths import ASSETS_DIR, from_portable, portable_path
 from socnav_mj.argtypes import Distinct, nonneg_int, positive_int
 from socnav_mj.pipeline.collect import (
+    MANIFEST_NAME,
     CollectSpec,
     collect,
     normalize_task,
@@ -37,7 +41,7 @@ from socnav_mj.pipeline.common import (
     atomic_write_json,
     package_versions,
 )
-from socnav_mj.pipeline.distill import add_spec_args, distill, spec_flags, spec_from_args
+from socnav_mj.pipeline.distill import BASE_NAME, add_spec_args, distill, spec_flags, spec_from_args
 
 EXPERTS_DIR = ASSETS_DIR / "policies" / "experts"
 
@@ -97,17 +101,24 @@ def build_base(
     cspec = CollectSpec(task=task, robot=robot, episodes=episodes_collect, seed=collect_seed,
                         num_envs=num_envs, num_pedestrians=num_pedestrians)  # fmt: skip
     (out / "data").mkdir(exist_ok=True)
-    datasets = []
+    datasets, data_dirs = [], []
     for s, e in zip(seeds, experts, strict=True):
-        path = out / "data" / f"{expert_name(algo, s)}.npz"
+        run = out / "data" / expert_name(algo, s)
+        resume = (run / MANIFEST_NAME).is_file()  # continue a killed build; --resume needs the manifest
         cmd = ["socnav-mj", "collect", "--expert", e["path"], "--task", task, "--robot", robot,
-               "--episodes", str(episodes_collect), "--out", str(path), "--seed", str(collect_seed),
-               "--envs", str(num_envs)]  # fmt: skip
-        summary = collect([resolve_expert(str(from_portable(e["path"])))], path, cspec, progress=progress,
-                          command=cmd)
+               "--episodes", str(episodes_collect), "--out", str(run), "--seed", str(collect_seed),
+               "--envs", str(num_envs), *["--resume"] * resume]  # fmt: skip
+        cmd += ["--num-pedestrians", str(num_pedestrians)] * (num_pedestrians is not None)
+        summary = collect([resolve_expert(str(from_portable(e["path"])))], run, cspec,
+                          progress=progress, resume=resume, command=cmd)  # fmt: skip
+        if summary.get("stopped_by_signal"):
+            raise PipelineError(f"collect into {run} stopped by signal {summary['stopped_by_signal']} "
+                                "with its finished shards kept; rerun this build-base command to "
+                                "continue")
         e["collect"] = {k: summary.get(k) for k in ("steps", "episodes_tried", "episodes_kept",
                                                      "success_rate", "collect_wall_s", "bytes")}  # fmt: skip
-        datasets.append(str(path))
+        datasets.append(summary["out"])  # the dataset file, as distill records it
+        data_dirs.append(str(run))
     kept = sum(e["collect"]["episodes_kept"] for e in experts)
     if kept == 0:
         tried = sum(e["collect"]["episodes_tried"] for e in experts)
@@ -125,14 +136,20 @@ def build_base(
         from socnav_mj.pipeline.distill import DistillSpec
 
         dspec = DistillSpec(steps=steps_distill)
-    base = out / "base.pt"
-    resume = (out / "distill" / "state.pt").is_file()
-    dcmd = ["socnav-mj", "distill", *[x for d in datasets for x in ("--data", d)], "--out", str(base),
-            "--steps", str(steps_distill), "--run-dir", str(out / "distill"), *["--resume"] * resume,
+    base, drun = out / "base.pt", out / "distill"
+    resume = (drun / "state.pt").is_file()
+    dcmd = ["socnav-mj", "distill", *[x for d in data_dirs for x in ("--data", d)], "--out", str(drun),
+            "--steps", str(steps_distill), *["--resume"] * resume,
             *(spec_flags(distill_args) if distill_args is not None else [])]  # fmt: skip
     minutes = getattr(distill_args, "checkpoint_minutes", 5.0)
-    dres = distill(datasets, base, dspec, run_dir=out / "distill", resume=resume, progress=progress,
-                   command=dcmd, checkpoint_minutes=minutes)  # fmt: skip
+    dres = distill(data_dirs, drun, dspec, resume=resume, progress=progress, command=dcmd,
+                   checkpoint_minutes=minutes)  # fmt: skip
+    if not dres["complete"]:
+        raise PipelineError(f"distill in {drun} stopped at step {dres['step']}/{dres['steps']} "
+                            f"(signal {dres['stopped_by_signal']}) with a checkpoint; rerun this "
+                            "build-base command to continue")
+    with open(drun / BASE_NAME, "rb") as src:  # the build's own copy, never half-written
+        atomic_write(base, lambda f: shutil.copyfileobj(src, f))
     result = {
         "algo": algo, "seeds": list(seeds), "task": task, "robot": robot, "out": str(out),
         "base": str(base), "experts": experts, "datasets": datasets,

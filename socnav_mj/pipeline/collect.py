@@ -12,10 +12,13 @@ successful ones (Sec. V-B). Choices made here, and why:
   (0..99), test (1000..1499) and the experts' own training episodes (2000 + S·1e6 + k). All experts of
   one collect see the *same* cases (paired), so per-expert success rates compare like with like and the
   pooled dataset holds different expert behaviours in the same situations.
-- **Bounded memory, resumable, atomic**: episodes run in `shard_size` blocks; each block's kept steps are
-  written atomically to `<out>.parts/`. A killed collect resumes from the finished shards (the manifest
-  must match). The final `.npz` is streamed shard by shard into a temporary zip (np.load-compatible) and
-  `os.replace`d, so memory stays at one shard and `out` is never half-written.
+- **A run folder, bounded memory, resumable, atomic**: `--out` is a run folder
+  (socnav_mj.pipeline.run_folder: one writer, validated before the first write). Episodes run in
+  `shard_size` blocks; each block's kept steps are written atomically to `<out>/parts/`, next to
+  `<out>/manifest.json` (what the shards were made with, the run's checkpoint). `--resume` continues a
+  killed collect from its finished shards (the manifest must match). The final `<out>/dataset.npz` is
+  streamed shard by shard into a temporary zip (np.load-compatible) and `os.replace`d, so memory stays
+  at one shard and the dataset is never half-written; the shards are then removed.
 - **Lock-step lanes**: `num_envs` environments step together and the expert acts on the stacked batch
   (QSM/SAC are batched torch nets: ~5x more steps/s than one env at a time on one core). Experts that
   reject batches (e.g. the ORCA stand-in) are called once per lane. The lane schedule is deterministic.
@@ -53,12 +56,20 @@ from socnav_mj.argtypes import nonneg_int, positive_int
 from socnav_mj.eval import TEST_SEEDS, VAL_SEEDS
 from socnav_mj.eval.suites import COLLECT_SEED_OFFSET, COLLECT_SEED_STRIDE, collect_episode_seed
 from socnav_mj.pipeline.common import (
+    ConfigMismatchError,
     PipelineError,
+    RunDirError,
     atomic_write,
     atomic_write_json,
     package_versions,
 )
-from socnav_mj.pipeline.run_folder import LOCK_NAME, RunFolder, StopSignals, resume_hint
+from socnav_mj.pipeline.run_folder import (
+    LOCK_NAME,
+    RunFolder,
+    StopSignals,
+    identity_diffs,
+    resume_hint,
+)
 
 try:
     from tqdm.auto import tqdm
@@ -80,6 +91,26 @@ EPISODE_DTYPES = {"ep_expert": np.int16, "ep_seed": np.int64, "ep_success": np.b
                   "ep_collision": np.bool_, "ep_timeout": np.bool_, "ep_kept": np.bool_,
                   "ep_steps": np.int32, "ep_nav_time": np.float32, "ep_start": np.int64}  # fmt: skip
 REFERENCE_PREFIX = "ref:"
+DATASET_NAME = "dataset.npz"  # the dataset in a collect run folder
+MANIFEST_NAME = "manifest.json"  # the collect's checkpoint: a resume must match it
+PARTS_NAME = "parts"  # finished shards while the collect runs
+#: what makes up a collect run folder's data (a fresh start into a folder holding any of it is refused)
+COLLECT_DATA = (DATASET_NAME, MANIFEST_NAME, PARTS_NAME)
+
+
+def dataset_path(path: str | Path) -> Path:
+    """The dataset file behind `path`: a collect run folder's dataset.npz, or `path` itself.
+
+    Lets every reader take the folder `collect --out` was given as well as the file.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        return path
+    if not (path / DATASET_NAME).is_file():
+        why = ("its collect has not finished (resume it with `socnav-mj collect ... --resume`)"
+               if (path / MANIFEST_NAME).is_file() else "it is not a collect run folder")
+        raise FileNotFoundError(f"dataset not found: {path} holds no {DATASET_NAME}; {why}")
+    return path / DATASET_NAME
 
 
 collect_seed = collect_episode_seed  # the formula lives with every other seed namespace (eval.suites)
@@ -377,21 +408,22 @@ def collect(
     spec: CollectSpec,
     *,
     progress: bool = True,
-    resume: bool = True,
+    resume: bool = False,
     force: bool = False,
     keep_parts: bool = False,
     command: Sequence[str] | None = None,
 ) -> dict[str, Any]:
-    """Collect `spec.episodes` episodes per expert into `out` (.npz); returns the summary dict.
+    """Collect `spec.episodes` episodes per expert into the run folder `out`; returns the summary.
 
-    An existing `out` made with the same experts and spec is reported, not rebuilt; a different one is an
-    error unless `force`. Finished shards in `<out>.parts/` are reused when `resume` (default). The parts
-    folder is a run folder (socnav_mj.pipeline.run_folder), locked while this call writes it, so a
-    second collect into the same `out` is refused at once. SIGTERM/SIGINT stop after the shard in
-    progress is written (the summary then has `stopped_by_signal` and no dataset is merged yet).
+    The dataset is `<out>/dataset.npz`. The folder is locked for the whole call, so a second collect
+    into it is refused at once. As for every run folder, a fresh start into a folder holding a collect
+    is refused, and so is `resume` without `<out>/manifest.json`; `resume` reuses the finished shards
+    in `<out>/parts/` (the manifest must match the request) and reports a finished identical collect
+    instead of redoing it. `force` discards the folder's dataset and shards and starts afresh.
+    SIGTERM/SIGINT stop after the shard in progress is written (the summary then has
+    `stopped_by_signal` and no dataset is merged yet).
     """
-    out = Path(out)
-    folder = RunFolder(out.with_name(out.name + ".parts"), checkpoint="manifest.json", data_names=())
+    folder = RunFolder(out, checkpoint=MANIFEST_NAME, data_names=COLLECT_DATA)
     try:
         return _collect(experts, out, spec, folder, progress=progress, resume=resume, force=force,
                         keep_parts=keep_parts, command=command)
@@ -411,41 +443,54 @@ def _collect(
     keep_parts: bool,
     command: Sequence[str] | None,
 ) -> dict[str, Any]:
-    """`collect` with an unlocked parts `folder`, which it locks once the arguments are validated."""
+    """`collect` with an unlocked `folder`, which it locks once the arguments are validated."""
     if not experts:
         raise ValueError("collect needs at least one expert")
-    out = Path(out)
-    if out.suffix != ".npz":
-        raise ValueError(f"--out must end in .npz, got {out}")
-    out.parent.mkdir(parents=True, exist_ok=True)
+    run = folder.path
+    if run.suffix == ".npz":  # the former form of --out: a dataset file
+        raise ValueError(f"--out is the collect's run folder (it gets {DATASET_NAME}), not a dataset "
+                         f"file: got {run}; drop the .npz")
     manifest = {"format": DATASET_FORMAT, "version": DATASET_VERSION, "spec": spec.__dict__,
                 "experts": [e.info() for e in experts]}  # fmt: skip
-    if out.exists() and not force:
+    manifest = json.loads(json.dumps(manifest))
+    make_env = _env_factory(spec)
+    probe = make_env()  # a bad task or robot fails here, before the run folder is created
+    n_slots = int(probe.observation_space["mask"].shape[0])
+    probe.close()
+    folder.acquire()
+    out, parts, man_path = run / DATASET_NAME, run / PARTS_NAME, folder.checkpoint_path
+    foreign = sorted(p.name for p in run.iterdir() if p.name not in (LOCK_NAME, *COLLECT_DATA))
+    if foreign:  # e.g. another command's run folder: never mix, not even with --force
+        raise RunDirError(f"{run} holds files that are not a collect's ({', '.join(foreign[:5])}); "
+                          "pick another --out")
+    if force:
+        for name in COLLECT_DATA:  # not rmtree(run): the lock file we hold must stay
+            path = run / name
+            shutil.rmtree(path) if path.is_dir() else path.unlink(missing_ok=True)
+    elif folder.prepare(resume):
         try:
-            existing = load_dataset(out)
-        except ValueError as exc:
-            raise PipelineError(f"{out} exists and is not a valid dataset ({exc}); use --force") from exc
-        if existing.metadata.get("manifest") == json.loads(json.dumps(manifest)):
+            stored = json.loads(man_path.read_text())
+        except json.JSONDecodeError as exc:
+            raise RunDirError(f"{man_path} is not valid JSON ({exc})") from exc
+        diffs = identity_diffs(stored, manifest, sorted(set(stored) | set(manifest)))
+        if diffs:
+            raise ConfigMismatchError(
+                f"cannot resume {run}: it holds a collect with other experts/settings "
+                f"({'; '.join(diffs)}); pass --force to discard it or pick another --out"
+            )
+        if out.exists():
+            try:
+                existing = load_dataset(out)
+            except ValueError as exc:
+                raise PipelineError(f"{out} is not a valid dataset ({exc}); pass --force to "
+                                    "collect it afresh") from exc
+            if existing.metadata.get("manifest") != manifest:
+                raise PipelineError(f"{out} was made with other experts/settings than "
+                                    f"{man_path.name} records; pass --force to collect it afresh")
             summary = existing.summary()
             summary["already_complete"] = True
             return summary
-        raise PipelineError(f"{out} exists with other experts/settings; use --force or another --out")
-    make_env = _env_factory(spec)
-    probe = make_env()  # a bad task or robot fails here, before the parts folder is created
-    n_slots = int(probe.observation_space["mask"].shape[0])
-    probe.close()
-    parts = folder.acquire().path
-    man_path = folder.checkpoint_path
-    held = [p for p in parts.iterdir() if p.name != LOCK_NAME]
-    if held:
-        stored = json.loads(man_path.read_text()) if man_path.exists() else None
-        if not resume or stored != json.loads(json.dumps(manifest)):
-            if not force:
-                raise PipelineError(
-                    f"{parts} holds shards of a different or unrequested collect; delete it or pass --force"
-                )
-            for p in held:  # not rmtree(parts): the lock file we hold must stay
-                shutil.rmtree(p) if p.is_dir() else p.unlink()
+    parts.mkdir(exist_ok=True)
     atomic_write_json(man_path, manifest)
     seeds = [collect_seed(spec.seed, i) for i in range(spec.episodes)]
     n_shards = -(-spec.episodes // spec.shard_size)
@@ -505,7 +550,7 @@ def _collect(
             bar.close()
     wall = time.perf_counter() - t0
     if len(shard_files) < len(experts) * n_shards:  # stopped by a signal: the shards are the checkpoint
-        return {"out": str(out), "parts": str(parts), "stopped_by_signal": stop.signum,
+        return {"out": str(run), "parts": str(parts), "stopped_by_signal": stop.signum,
                 "shards_done": len(shard_files), "shards": len(experts) * n_shards}
 
     per_expert = []
@@ -619,8 +664,9 @@ class Dataset:
 
 
 def load_dataset(path: str | Path) -> Dataset:
-    """Load and validate a collect dataset; ValueError (naming the problem) for bad files."""
-    path = Path(path)
+    """Load and validate a collect dataset (a file or a collect run folder); ValueError (naming the
+    problem) for bad files."""
+    path = dataset_path(path)
     if not path.is_file():
         raise FileNotFoundError(f"dataset not found: {path}")
     if not zipfile.is_zipfile(path):  # np.load would try to unpickle anything else
@@ -718,7 +764,8 @@ def _validate(path: Path, a: Mapping[str, np.ndarray], metadata: Mapping[str, An
 # ---------------------------------------------------------------------------------- CLI
 def register(sub: Any) -> None:
     """Add `socnav-mj collect` to the CLI's subparsers (see cli.PIPELINE_COMMANDS)."""
-    p = sub.add_parser("collect", help="roll out experts, keep successful episodes as a dataset (.npz)")
+    p = sub.add_parser("collect", help="roll out experts, keep successful episodes as a dataset "
+                                       "(<out>/dataset.npz)")
     p.add_argument("--expert", action="append", required=True, metavar="PATH",
                    help="expert.pt (or its pretrain run dir); repeat for several experts; "
                         "ref:orca is a reference stand-in for smoke tests")
@@ -726,7 +773,9 @@ def register(sub: Any) -> None:
     p.add_argument("--robot", default="holonomic")
     p.add_argument("--episodes", type=positive_int, required=True,
                    help="episodes per expert (paper: 5000)")
-    p.add_argument("--out", required=True, help="dataset file (.npz)")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help=f"run folder: gets {DATASET_NAME} (metadata inside); shards in {PARTS_NAME}/ "
+                        "while it runs")
     p.add_argument("--seed", type=nonneg_int, default=0,
                    help="picks the block of training case seeds")
     p.add_argument("--envs", type=positive_int, default=8,
@@ -735,7 +784,10 @@ def register(sub: Any) -> None:
                    help="episodes per resumable shard")
     p.add_argument("--num-pedestrians", type=nonneg_int, default=None,
                    help="task override (smoke tests)")
-    p.add_argument("--force", action="store_true", help="overwrite --out / discard mismatched shards")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the collect in --out from its finished shards (same settings)")
+    p.add_argument("--force", action="store_true",
+                   help="discard the dataset and shards in --out and collect afresh")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_collect)
@@ -756,11 +808,11 @@ def cmd_collect(args: Any) -> int:
                "--shard-size", str(args.shard_size)]  # fmt: skip
     if args.num_pedestrians is not None:
         command += ["--num-pedestrians", str(args.num_pedestrians)]
-    result = collect(experts, args.out, spec, progress=not args.no_progress, force=args.force,
-                     command=command)  # fmt: skip
-    if result.get("stopped_by_signal"):  # shards written are kept: rerunning continues from them
+    result = collect(experts, args.out, spec, progress=not args.no_progress, resume=args.resume,
+                     force=args.force, command=command)  # fmt: skip
+    if result.get("stopped_by_signal"):  # shards written are kept: --resume continues from them
         print(f"socnav-mj collect: stopped by signal {result['stopped_by_signal']} after "
-              f"{result['shards_done']}/{result['shards']} shards. {resume_hint(command, None)}",
+              f"{result['shards_done']}/{result['shards']} shards. {resume_hint(command)}",
               file=sys.stderr)
         if args.json:
             print(json.dumps(result))

@@ -1,7 +1,7 @@
 """Distil expert datasets into the DDPM base policy (behaviour cloning with `DiffusionPolicy.loss`).
 
 Why these choices:
-- **Pooled data** from all `--data` files (several expert seeds → the multi-seed base; the paper's point is
+- **Pooled data** from all `--data` datasets (files or collect run folders; several expert seeds → the multi-seed base; the paper's point is
   that pooling seeds gives a more multimodal base). Datasets with different pedestrian slot counts are
   padded with absent (mask 0) slots, which the GATv2 encoder ignores.
 - **Encoder**: `socnav_mj.nets.GraphEncoder` with the experts' sizes (embed 32, 2 heads, 1 layer); its
@@ -13,7 +13,9 @@ Why these choices:
   holds the **EMA weights** (DPPO's loader prefers EMA too); `--no-ema` saves the raw weights. Both raw
   and EMA losses on a held-out split (whole episodes, `val_fraction`) are logged at every checkpoint with
   fixed timesteps/noises, so the numbers are comparable across checkpoints.
-- **Resumable**: `<run-dir>/state.pt` (every `--checkpoint-every-steps` steps, every `--checkpoint-every`
+- **One run folder**: `--out` gets the final checkpoint `base.pt`, `config.json`, `loss.csv`,
+  `val.csv` and `state.pt`, locked while it trains (socnav_mj.pipeline.run_folder).
+- **Resumable**: `<out>/state.pt` (every `--checkpoint-every-steps` steps, every `--checkpoint-every`
   minutes, on SIGTERM/SIGINT and at the end; the run folder is locked while it trains) holds the model, EMA,
   optimiser, both torch Generators (minibatch indices and DDPM t/ε draws), the loss window and the CSV
   byte offsets, so `--resume` continues bit-identically to an uninterrupted run. `config.json` must
@@ -30,6 +32,7 @@ Why these choices:
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import math
@@ -58,10 +61,11 @@ from socnav_mj.algos.hparams import (
 from socnav_mj.argtypes import float_in, nonneg_int, positive_float, positive_int
 from socnav_mj.diffusion import DiffusionConfig, DiffusionPolicy
 from socnav_mj.eval.suites import DISTILL_LOSS_SEED_OFFSET, DISTILL_VAL_SEED_OFFSET
-from socnav_mj.pipeline.collect import OBS_KEYS, load_dataset, sha256_file
+from socnav_mj.pipeline.collect import COLLECT_DATA, OBS_KEYS, load_dataset, sha256_file
 from socnav_mj.pipeline.common import (
     ConfigMismatchError,
     PipelineError,
+    RunDirError,
     csv_truncate,
     package_versions,
 )
@@ -267,8 +271,9 @@ def _read_loss_curve(path: Path, max_points: int = 200) -> list[list[float]]:
 
 
 # ---------------------------------------------------------------------------------- training
+BASE_NAME = "base.pt"  # the final checkpoint in a distill run folder
 #: what makes up a distill run folder's data (a fresh start into a folder holding any of it is refused)
-DISTILL_DATA = ("config.json", "loss.csv", "val.csv")
+DISTILL_DATA = ("config.json", "loss.csv", "val.csv", BASE_NAME)
 
 
 def distill(
@@ -276,27 +281,25 @@ def distill(
     out: str | Path,
     spec: DistillSpec,
     *,
-    run_dir: str | Path | None = None,
     resume: bool = False,
     progress: bool = True,
     command: Sequence[str] | None = None,
     stop_after: int | None = None,
     checkpoint_minutes: float = 5.0,
 ) -> dict[str, Any]:
-    """Train the base policy on pooled `data`; saves `out` (DiffusionPolicy.save) and returns a summary.
+    """Train the base policy on pooled `data` in the run folder `out`; returns a summary.
 
-    The run folder `run_dir` (default runs/distill/<out stem>) is locked for the whole call and only
-    created once the data and the model are built. Checkpoints (`state.pt`) every
+    `data` are dataset files or collect run folders. The final checkpoint is `<out>/base.pt`
+    (DiffusionPolicy.save). `out` is locked for the whole call and only created once the data and the
+    model are built. Checkpoints (`state.pt`) every
     `spec.checkpoint_every` steps (with a held-out loss row), every `checkpoint_minutes` of wall time
     and on SIGTERM/SIGINT (then the summary has `stopped_by_signal`). `stop_after` ends this call
     after that many steps (with a checkpoint), as a kill would: tests use it to check that
     `resume=True` continues exactly.
     """
-    out = Path(out)
-    run = Path(run_dir) if run_dir is not None else Path("runs") / "distill" / out.stem
-    folder = RunFolder(run, checkpoint="state.pt", data_names=DISTILL_DATA)
+    folder = RunFolder(out, checkpoint="state.pt", data_names=DISTILL_DATA)
     try:
-        return _distill(data, out, spec, folder, resume=resume, progress=progress, command=command,
+        return _distill(data, spec, folder, resume=resume, progress=progress, command=command,
                         stop_after=stop_after, checkpoint_minutes=checkpoint_minutes)
     finally:
         folder.release()
@@ -304,7 +307,6 @@ def distill(
 
 def _distill(
     data: Sequence[str | Path],
-    out: Path,
     spec: DistillSpec,
     folder: RunFolder,
     *,
@@ -316,6 +318,14 @@ def _distill(
 ) -> dict[str, Any]:
     """`distill` on an unlocked `folder`, which it locks once everything is validated."""
     run = folder.path
+    out = run / BASE_NAME
+    if run.suffix == ".pt":  # the former form of --out: the checkpoint file
+        raise ValueError(f"--out is distill's run folder (it gets {BASE_NAME}, state.pt and the logs), "
+                         f"not a checkpoint file: got {run}; drop the .pt")
+    held = [n for n in COLLECT_DATA if (run / n).exists()]
+    if held:  # `--data DIR --out DIR`: the dataset's folder is not distill's
+        raise RunDirError(f"{run} is a collect run folder (it holds {', '.join(held)}); give distill "
+                          "a folder of its own as --out")
     pool = load_pool(data, spec.val_fraction, spec.seed, mirror=spec.mirror)
     spec_json = json.loads(json.dumps(asdict(spec)))
     if not spec.mirror:  # runs from before the flag existed keep an identical config (resumable)
@@ -336,14 +346,13 @@ def _distill(
     history: list[list[float]] = []
     resumed_from = None
     folder.acquire()
-    out.parent.mkdir(parents=True, exist_ok=True)
     if folder.prepare(resume):
         stored = folder.read_config()
         if stored != config:
             keys = sorted(set(stored) | set(config))
             raise ConfigMismatchError(
                 f"cannot resume {run}: its config.json differs from this command "
-                f"({'; '.join(identity_diffs(stored, config, keys))}); use another --run-dir"
+                f"({'; '.join(identity_diffs(stored, config, keys))}); pick another --out"
             )
         st = folder.load_checkpoint(STATE_FORMAT)
         policy.load_state_dict(st["model"])
@@ -443,7 +452,7 @@ def _distill(
         bar.close()
     wall_total = wall_prev + time.perf_counter() - t0
     summary: dict[str, Any] = {
-        "out": str(out), "run_dir": str(run), "step": step, "steps": spec.steps,
+        "out": str(out), "folder": str(run), "step": step, "steps": spec.steps,
         "complete": step >= spec.steps, "resumed_from": resumed_from, "wall_s": wall_total,
         "train_rows": n_train, "val_rows": int(pool.val_rows.numel()),
         "datasets": [s["path"] for s in pool.sources],
@@ -515,15 +524,16 @@ def add_spec_args(p: Any) -> None:
 
 def register(sub: Any) -> None:
     """Add `socnav-mj distill` to the CLI's subparsers (see cli.PIPELINE_COMMANDS)."""
-    import argparse
-
-    p = sub.add_parser("distill", help="DDPM imitation of collected expert data -> base policy .pt")
-    p.add_argument("--data", action="append", required=True, metavar="FILE",
-                   help="dataset from `socnav-mj collect`; repeat to pool several experts")
-    p.add_argument("--out", required=True, help="final checkpoint (DiffusionPolicy.save)")
+    p = sub.add_parser("distill", help=f"DDPM imitation of collected expert data -> <out>/{BASE_NAME}")
+    p.add_argument("--data", action="append", required=True, metavar="PATH",
+                   help="a `socnav-mj collect` run folder (its dataset.npz) or a dataset file; repeat "
+                        "to pool several experts")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help=f"run folder: {BASE_NAME} (final checkpoint), config.json, loss.csv, val.csv, "
+                        "state.pt")
     p.add_argument("--steps", type=positive_int, required=True)
     p.add_argument("--seed", type=nonneg_int, default=0)
-    p.add_argument("--run-dir", default=None, help="logs + resumable state (default runs/distill/<stem>)")
+    p.add_argument("--run-dir", action=_RunDirGone, help=argparse.SUPPRESS)
     p.add_argument("--resume", action="store_true")
     add_spec_args(p)
     p.add_argument("--threads", type=positive_int, default=1, help="torch CPU threads")
@@ -531,6 +541,16 @@ def register(sub: Any) -> None:
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_distill)
+
+
+class _RunDirGone(argparse.Action):
+    """`--run-dir` of the former CLI: a one-line error pointing at `--out` (never silently ignored,
+    or logs would land somewhere the user does not expect)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        raise argparse.ArgumentError(self, f"--run-dir is gone: --out DIR is the run folder (it gets "
+                                           f"{BASE_NAME}, state.pt and the logs); pass --out {values}")
 
 
 def spec_from_args(args: Any, steps: int, seed: int) -> DistillSpec:
@@ -563,9 +583,7 @@ def cmd_distill(args: Any) -> int:
     command = ["socnav-mj", "distill", *[x for d in args.data for x in ("--data", d)],
                "--out", str(args.out), "--steps", str(args.steps), "--seed", str(args.seed),
                *spec_flags(args)]  # fmt: skip
-    if args.run_dir:
-        command += ["--run-dir", str(args.run_dir)]
-    result = distill(args.data, args.out, spec, run_dir=args.run_dir, resume=args.resume,
+    result = distill(args.data, args.out, spec, resume=args.resume,
                      progress=not args.no_progress, command=command, stop_after=args.stop_after,
                      checkpoint_minutes=args.checkpoint_minutes)  # fmt: skip
     if result.get("stopped_by_signal"):  # checkpointed but unfinished: not a success for scripts
@@ -582,7 +600,7 @@ def cmd_distill(args: Any) -> int:
               f"val {result['val_loss_raw']} (raw) / {result['val_loss_ema']} (ema); "
               f"saved {result['weights']} weights ({result['bytes'] / 1e6:.2f} MB)")
     else:
-        print(f"stopped at step {result['step']}/{result['steps']} (run dir {result['run_dir']}); "
+        print(f"stopped at step {result['step']}/{result['steps']} (run folder {result['folder']}); "
               f"{resume_hint(command)}")
     return 0
 

@@ -68,7 +68,7 @@ def test_errors_are_named(args, message, capsys):
 
 
 _ADAPT = ["adapt", "--task", "Circle15", "--out", "never_created"]
-_DISTILL = ["distill", "--data", "none.npz", "--out", "never.pt", "--steps", "10"]
+_DISTILL = ["distill", "--data", "none", "--out", "never_created", "--steps", "10"]
 
 
 @pytest.mark.parametrize(
@@ -84,14 +84,15 @@ _DISTILL = ["distill", "--data", "none.npz", "--out", "never.pt", "--steps", "10
         (["pretrain", "--algo", "sac", "--out", "x", "--steps", "-5"], "--steps", ">= 1, got '-5'"),
         (["pretrain", "--algo", "sac", "--out", "x", "--steps", "9", "--seed", "-1"], "--seed", ">= 0"),
         (["pretrain", "--algo", "sac", "--out", "x", "--steps", "ten"], "--steps", "expected an integer"),
-        (["collect", "--expert", "e.pt", "--out", "d.npz", "--episodes", "0"], "--episodes", ">= 1"),
-        (["collect", "--expert", "e.pt", "--out", "d.npz", "--episodes", "5", "--envs", "0"], "--envs",
+        (["collect", "--expert", "e.pt", "--out", "d", "--episodes", "0"], "--episodes", ">= 1"),
+        (["collect", "--expert", "e.pt", "--out", "d", "--episodes", "5", "--envs", "0"], "--envs",
          ">= 1"),
         ([*_DISTILL[:-1], "0"], "--steps", ">= 1"),
         ([*_DISTILL, "--batch", "0"], "--batch", ">= 1"),
         ([*_DISTILL, "--lr", "nan"], "--lr", "expected a finite number"),
         ([*_DISTILL, "--val-fraction", "0.7"], "--val-fraction", "must be in [0, 0.5), got '0.7'"),
         ([*_DISTILL, "--threads", "0"], "--threads", ">= 1"),
+        ([*_DISTILL, "--run-dir", "r"], "--run-dir", "--run-dir is gone: --out DIR is the run folder"),
         (["build-base", "--algo", "qsm", "--out", "b", "--seeds", "1", "1"], "--seeds", "distinct"),
         (["build-base", "--algo", "qsm", "--out", "b", "--envs", "0"], "--envs", ">= 1"),
         (["evaluate", "--episodes", "0"], "--episodes", ">= 1"),

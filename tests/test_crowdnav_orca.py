@@ -167,3 +167,36 @@ def test_vectorised_programs_equal_rvo2s_incremental_ones(spread):
                  for j in range(10) if present[j, a]]
         ref = reference_linear_program(lines, 1.0, (pref[a].real, pref[a].imag))
         assert abs(complex(*ref) - v[a]) < 1e-7, a
+
+
+@pytest.mark.parametrize(("kind", "n", "visible"), [("circle", 15, False), ("square", 30, True),
+                                                    ("circle", 5, True)])
+def test_compiled_step_equals_the_numpy_reference(kind, n, visible):
+    """The numba kernel (RVO2's incremental programs) and the vectorised numpy solver agree to
+    1e-9 m/s on whole episodes, infeasible (linearProgram3) agents included."""
+    from socnav_mj.crowd.scenarios import generate
+
+    fast, slow = OrcaCrowd(), OrcaCrowd(backend="numpy")
+    worst, infeasible = 0.0, 0
+    for seed in range(6):
+        sc = generate(kind, np.random.RandomState(seed), n)
+        p, v = sc.ped_starts.copy(), np.zeros((n, 2))
+        for t in range(60):
+            pref = preferred_velocities(p, sc.ped_goals)
+            extra = ((np.array([[0.0, -4.0 + 0.1 * t]]), np.array([[0.0, 0.4]]), 0.3) if visible
+                     else (None, None, None))
+            a, b = fast.step(p, v, pref, 0.25, *extra), slow.step(p, v, pref, 0.25, *extra)
+            worst = max(worst, float(np.abs(a - b).max()))
+            np.testing.assert_array_equal(np.sort(fast.last_infeasible),
+                                          np.sort(slow.last_infeasible))
+            infeasible += len(slow.last_infeasible)
+            v = b
+            p = p + v * 0.25
+    assert worst <= 1e-9
+    assert infeasible > 0  # linearProgram3 was exercised
+
+
+def test_unknown_backend_is_refused():
+    with pytest.raises(ValueError, match="unknown OrcaCrowd backend"):
+        OrcaCrowd(backend="cuda").step(np.zeros((2, 2)) + [[0, 0], [1, 0]], np.zeros((2, 2)),
+                                       np.zeros((2, 2)), 0.25)

@@ -88,6 +88,9 @@ class OrcaCrowd:
     max_speed: float | None = None
     radius_inflation: float = 0.01
     pref_speed: float = 1.0
+    #: "numba": the compiled RVO2 loop of `_orca_jit` (several times cheaper); "numpy": the
+    #: vectorised solver below, the reference the compiled one is tested against
+    backend: str = "numba"
 
     #: agents (rows) whose linear program was infeasible on the last `step` (linearProgram3)
     last_infeasible: np.ndarray | None = field(default=None, init=False, repr=False)
@@ -117,6 +120,11 @@ class OrcaCrowd:
         `extra_*` are agents that are sensed but not solved for (a visible robot, as CrowdNav
         adds it to each human's simulator): body radii, inflated here like every rvo2 agent.
         """
+        if self.backend == "numba":
+            return self._step_jit(positions, velocities, preferred_velocities, dt,
+                                  extra_positions, extra_velocities, extra_radii)
+        if self.backend != "numpy":
+            raise ValueError(f"unknown OrcaCrowd backend {self.backend!r}: 'numba' or 'numpy'")
         z, w, pref = _as_complex(positions), _as_complex(velocities), _as_complex(
             preferred_velocities)
         extra = None
@@ -126,6 +134,30 @@ class OrcaCrowd:
             extra = (ez, _as_complex(extra_velocities),
                      er + self.radius_inflation + self.safety_space)
         return _as_xy(self.step_complex(z, w, pref, dt, extra))
+
+    def _step_jit(self, positions, velocities, pref, dt, extra_positions, extra_velocities,
+                  extra_radii) -> np.ndarray:
+        """`step` through the compiled kernel (one call; same lines and programs as RVO2)."""
+        from socnav_mj.crowd._orca_jit import step_kernel
+
+        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+        vel = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
+        n = len(pos)
+        radii = np.full(n, self.rvo_radius)
+        if extra_positions is not None and len(extra_positions):
+            epos = np.asarray(extra_positions, dtype=np.float64).reshape(-1, 2)
+            er = np.broadcast_to(np.asarray(extra_radii, dtype=np.float64), (len(epos),))
+            pos = np.concatenate([pos, epos])
+            vel = np.concatenate([vel, np.asarray(extra_velocities, np.float64).reshape(-1, 2)])
+            radii = np.concatenate([radii, er + self.radius_inflation + self.safety_space])
+        infeasible = np.zeros(n, dtype=np.bool_)
+        out = step_kernel(np.ascontiguousarray(pos), np.ascontiguousarray(vel), radii, n,
+                          np.ascontiguousarray(pref, dtype=np.float64).reshape(-1, 2),
+                          float(self.speed_cap), float(self.neighbor_dist),
+                          int(self.max_neighbors), float(self.time_horizon), float(dt),
+                          infeasible)
+        self.last_infeasible = np.flatnonzero(infeasible)
+        return out
 
     def step_complex(
         self,
@@ -228,6 +260,17 @@ class OrcaCrowd:
         then p <- p + v dt and the stored velocity <- v (CrowdNav's `Human.step` with an
         ActionXY). Goals are never reassigned and nobody stops at the goal.
         """
+        if self.backend == "numba":
+            p = np.array(starts, dtype=np.float64).reshape(-1, 2)
+            g = np.asarray(goals, dtype=np.float64).reshape(-1, 2)
+            v = np.zeros_like(p)
+            path = np.empty((steps + 1, *p.shape))
+            path[0] = p
+            for t in range(steps):
+                v = self.step(p, v, preferred_velocities(p, g, self.pref_speed), dt)
+                p = p + v * dt
+                path[t + 1] = p
+            return path
         z = _as_complex(starts).copy()
         g = _as_complex(goals)
         w = np.zeros_like(z)

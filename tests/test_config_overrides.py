@@ -237,7 +237,7 @@ def test_one_registry_behind_pretrain_adapt_and_hparams() -> None:
         registry.Method("x", "a:B", "a:C", "x", learns_from="online", role="expert")
 
 
-def test_adapt_refuses_a_rollouts_method_by_name(tmp_path: Path, monkeypatch) -> None:
+def test_adapt_refuses_a_rollouts_method_whose_agent_cannot_learn_from_rollouts(tmp_path: Path, monkeypatch) -> None:
     from socnav_mj.pipeline.adapt import AdaptSettings, adapt_seed
 
     fake = registry.Method(
@@ -253,9 +253,9 @@ def test_adapt_refuses_a_rollouts_method_by_name(tmp_path: Path, monkeypatch) ->
     settings = AdaptSettings(
         task="Corridor5KeepRight", method="dppo", robot="holonomic", episodes=1
     )
-    with pytest.raises(
-        ValueError, match="'dppo' learns from rollouts: not supported by this loop yet"
-    ):
+    # registered as a rollouts method, but its agent has no explore()/update() for rollouts:
+    # refused by name before any folder exists
+    with pytest.raises(ValueError, match="DSRLAgent cannot learn from rollouts: it has no agent.explore"):
         adapt_seed(settings, 0, tmp_path / "seed_0", progress=False)
     assert not (tmp_path / "seed_0").exists()
     # the command line sees the registered method too, and refuses it the same way

@@ -65,9 +65,7 @@ def _flip(x, signs):
     """x * signs on the last axis, for numpy arrays and torch tensors alike (dtype kept)."""
     if isinstance(x, np.ndarray):
         return x * np.asarray(signs, dtype=x.dtype)
-    import torch
-
-    return x * torch.as_tensor(signs, dtype=x.dtype, device=x.device)
+    return x * x.new_tensor(signs)  # a tensor's own constructor: same dtype and device, no torch import
 
 
 def mirror_observation(obs):
@@ -144,7 +142,8 @@ class SocialNavigation(base.Task):
       generator, seeded by the task's `random`.
     - End: a collision or success ends the episode with discount 0; the time limit (30 s)
       ends it with discount 1 (a truncation).
-    - Version history: v0, initial version.
+    - Version history: v1, CrowdNav-exact ORCA pedestrians; v0, initial version (navground's
+      ORCA pedestrians; see `socnav_mj.gym.SocNavEnv`).
     """
 
     def __init__(self, config: TaskConfig, robot: Robot, random=None) -> None:

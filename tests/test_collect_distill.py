@@ -434,6 +434,12 @@ def test_build_base_chains_existing_experts(tmp_path: Path, monkeypatch) -> None
     assert dcmd.data == [str(build / "data" / f"qsm_s{s}") for s in (0, 1)]
     ccmd = _parser().parse_args(load_dataset(dcmd.data[0]).metadata["command"][1:])
     assert (ccmd.command, ccmd.out, ccmd.num_pedestrians) == ("collect", dcmd.data[0], 5)
+    # a rerun resumes every stage's folder: finished datasets are reported, distill is complete
+    again = bb.build_base("qsm", [0, 1], build, task="Circle15", num_pedestrians=5,
+                          episodes_collect=8, steps_distill=5, experts_dir=experts, num_envs=2,
+                          distill_args=parsed, progress=False)  # fmt: skip
+    assert again["distill"]["checksum"] == base.checksum() and again["datasets"] == res["datasets"]
+    assert "--resume" in load_base_policy(build / "base.pt").metadata["command"]
     assert [d["path"] for d in base.metadata["datasets"]] == res["datasets"]
     assert json.loads((tmp_path / "ship" / "base.json").read_text())["checksum"] == base.checksum()
     assert json.loads((tmp_path / "build" / "build.json").read_text())["seeds"] == [0, 1]

@@ -3,9 +3,10 @@
 Every case of tests/data/crowdnav_{circle15,square30}_cases200-249.npz (CrowdNav crowd_sim +
 python-rvo2, the robot invisible) is replayed from the humans' starts and goals for the recorded
 60 steps through
-  - `Crowd`: today's `socnav_mj.crowd.Crowd` (navground's ORCA, CrowdNav settings), reset and
-    stepped exactly as a task does it (robot invisible);
-  - `OrcaCrowd`: `socnav_mj.crowd.orca.OrcaCrowd` (RVO2's ORCA in numpy, CrowdNav's loop);
+  - `Crowd v0`: the crowd a v0 task builds (`socnav_mj.crowd.Crowd`, model "orca_navground":
+    navground's ORCA, CrowdNav settings), reset and stepped exactly as a task does it;
+  - `Crowd v1`: the crowd a v1 task builds (model "orca": `OrcaCrowd`'s compiled step);
+  - `OrcaCrowd (numpy)`: `socnav_mj.crowd.orca.OrcaCrowd` with the numpy reference solver;
 and compared with the recording: position deviation (mean, median, 90th percentile, max over
 every human and instant after the start), mean speed, goal reach (within 0.3 m at some
 instant), the share of instants with some pair closer than 0.6 m, the smallest distance.
@@ -28,6 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from socnav_mj.crowd.orca import OrcaCrowd, crowd_statistics, deviation_statistics  # noqa: E402
 from socnav_mj.crowd.pedestrians import Crowd  # noqa: E402
+from socnav_mj.suite import load_config, make_task  # noqa: E402
 
 DATA = ROOT / "tests" / "data"
 OUT = ROOT / "results" / "crowd"
@@ -35,12 +37,17 @@ RECORDINGS = {
     "circle15": "crowdnav_circle15_cases200-249.npz",
     "square30": "crowdnav_square30_cases200-249.npz",
 }
+TASKS = {"circle15": "Circle15", "square30": "Square30"}
 
 
-def replay_crowd(starts: np.ndarray, goals: np.ndarray, steps: int, dt: float,
-                 radius: float, v_pref: float) -> np.ndarray:
-    """Positions (steps + 1, N, 2) from today's navground crowd, as a task steps it."""
-    crowd = Crowd(model="orca", ped_radius=radius, v_pref=v_pref)
+def task_crowd(task: str) -> Crowd:
+    """The crowd a task builds (its version's model and the task's pedestrian radius)."""
+    return make_task(load_config(task, robot="holonomic"), random=0)[1].crowd
+
+
+def replay_crowd(crowd: Crowd, starts: np.ndarray, goals: np.ndarray, steps: int,
+                 dt: float) -> np.ndarray:
+    """Positions (steps + 1, N, 2) from a task's crowd, reset and stepped as the task does."""
     crowd.reset(starts, goals)
     out = [crowd.positions.copy()]
     for _ in range(steps):
@@ -61,13 +68,17 @@ def main() -> None:
         dt, radius, v_pref = float(rec["dt"]), float(rec["radius"]), float(rec["v_pref"])
         crowdnav = rec["humans"].astype(np.float64)
         steps = crowdnav.shape[1] - 1
-        orca = OrcaCrowd(radius=radius, v_pref=v_pref)
+        orca = OrcaCrowd(radius=radius, v_pref=v_pref, backend="numpy")
         cases = list(zip(rec["starts"], rec["goals"], strict=True))
+        crowds = {f"Crowd {v} ({TASKS[name]}-{v})": task_crowd(f"{TASKS[name]}-{v}")
+                  for v in ("v0", "v1")}
+        for crowd in crowds.values():
+            assert crowd.ped_radius == radius and crowd.v_pref == v_pref
         models = {
             "CrowdNav (recorded)": crowdnav,
-            "Crowd (navground)": np.stack(
-                [replay_crowd(s, g, steps, dt, radius, v_pref) for s, g in cases]),
-            "OrcaCrowd": np.stack([orca.simulate(s, g, steps, dt) for s, g in cases]),
+            **{label: np.stack([replay_crowd(crowd, s, g, steps, dt) for s, g in cases])
+               for label, crowd in crowds.items()},
+            "OrcaCrowd (numpy)": np.stack([orca.simulate(s, g, steps, dt) for s, g in cases]),
         }
         entry = {"cases": len(cases), "humans": int(crowdnav.shape[2]), "steps": steps,
                  "dt": dt, "models": {}}

@@ -1,11 +1,12 @@
-"""Gymnasium interface: `gymnasium.make("socnav_mj/Circle15-v0", robot="holonomic")`.
+"""Gymnasium interface: `gymnasium.make("socnav_mj/Circle15-v1", robot="holonomic")`.
 
 The env drives the same `SocialNavigation` task and `Physics` as `socnav_mj.suite.load`, but
 calls the task hooks directly instead of going through dm_control's `control.Environment`, which
 keeps the per-step overhead small. Termination is collision or success; truncation is the
 task's time limit (handled here, so the last step's `info["timeout"]` is set).
 
-Every task TOML has the id `socnav_mj/<name>-v<version>` (`version` in the TOML, default 0).
+Every task TOML has the id `socnav_mj/<name>-v<version>` (`version` in the TOML, default 0), and
+each older version its `[versions]` table lists stays registered (`socnav_mj/Circle15-v0`).
 `import socnav_mj` registers the built-in tasks and those in the `SOCNAV_MJ_TASKS` folders;
 `register_tasks(folder)` registers a folder of one's own.
 """
@@ -21,7 +22,13 @@ import numpy as np
 from gymnasium import spaces
 
 from socnav_mj._paths import TASKS_DIR
-from socnav_mj.suite.config import add_task_folder, load_config, task_entries, task_folders
+from socnav_mj.suite.config import (
+    add_task_folder,
+    load_config,
+    task_entries,
+    task_folders,
+    task_versions,
+)
 from socnav_mj.suite.config import env_id as task_env_id
 from socnav_mj.suite.socnav import make_task, n_substeps
 
@@ -38,8 +45,8 @@ class SocNavEnv(gymnasium.Env):
 
     A robot crosses a crowd to a goal 8 m away: it starts at (0, -4) and must reach (0, +4)
     (world frame, metres) among pedestrians that walk to goals of their own. The scenario
-    (CrowdNav's circle or square crossing, or a two-way corridor), the crowd model (navground's
-    ORCA, social force or HRVO), the robot and the reward's social convention all come from the
+    (CrowdNav's circle or square crossing, or a two-way corridor), the crowd model (CrowdNav-exact
+    ORCA; navground's ORCA, social force or HRVO), the robot and the reward's social convention all come from the
     task's TOML file (`tasks/`). The robot is a MuJoCo model: the ideal holonomic disc
     ("holonomic", CrowdNav's robot) or a wheel-level mecanum rover ("mecanum") whose motion comes
     out of wheel-floor contact. Pedestrians are kinematic and never push the robot; collision is
@@ -106,14 +113,16 @@ class SocNavEnv(gymnasium.Env):
 
     ## Arguments
 
-    `gymnasium.make("socnav_mj/Circle15-v0", **kwargs)` or `SocNavEnv(task, ...)`:
+    `gymnasium.make("socnav_mj/Circle15-v1", **kwargs)` or `SocNavEnv(task, ...)`:
 
-    - `task`: a task name in any case ("Circle15", "circle15"), its gymnasium id or a TOML path.
+    - `task`: a task name in any case ("Circle15", "circle15": the newest version), its
+      gymnasium id ("Circle15-v0": that version) or a TOML path.
     - `render_mode`: None or "rgb_array" (a top-down frame with trails, `TopDownRenderer`).
     - `render_size`: (width, height) of rendered frames in pixels, default (480, 480).
     - `robot`: "holonomic" or "mecanum" (default: the task's).
     - `dynamics`: a dynamics profile, or several joined by "+" ("heavy_payload+low_friction").
-    - `crowd`: the pedestrian model, "orca", "social_force" or "hrvo".
+    - `crowd`: the pedestrian model, "orca" (CrowdNav-exact), "orca_navground", "social_force"
+      or "hrvo".
     - `num_pedestrians`: how many pedestrians (an integer >= 0).
     - `robot_visible`: whether pedestrians see and avoid the robot (CrowdNav: false).
     - `max_speed`: the robot's maximum speed [m/s], finite and > 0.
@@ -122,7 +131,14 @@ class SocNavEnv(gymnasium.Env):
 
     ## Version history
 
-    - v0: initial version.
+    - v1: pedestrians move as CrowdNav's ORCA humans do (`crowd = "orca"`: python-rvo2's
+      synchronous ORCA solve, max speed v_pref, preferred velocity min(1, distance) m/s towards
+      the goal, `socnav_mj.crowd.orca`). Close pedestrian pairs (< 0.6 m) fall from 11-34 % of
+      steps to CrowdNav's 0.7-4.8 %. Scenarios, robot, reward and spaces are unchanged.
+    - v0: initial version; pedestrians use navground's ORCA behaviour (`crowd =
+      "orca_navground"`), which crowds far more than CrowdNav. Every committed result in
+      `results/` and the shipped base policies were measured on v0; it stays registered and
+      reproduces those episodes bit for bit.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
@@ -229,24 +245,28 @@ def register_tasks(folder: str | Path | None = None) -> list[str]:
         wanted = set(task_folders())
     builtin = TASKS_DIR.resolve()
     ids = []
-    for name, (path, version) in task_entries().items():
+    for name, (path, _) in task_entries().items():
         if path.resolve().parent not in wanted:
             continue
-        env_id = task_env_id(name, version)
-        ids.append(env_id)
-        TASK_IDS[env_id] = name
-        if env_id in gymnasium.registry:
-            continue
-        config = load_config(path, robot="holonomic")
-        # Built-in tasks are made by name; a user's by path, so the id also works in a process
-        # that has not added the folder (a spawned vector-env worker).
-        task = name if path.resolve().parent == builtin else str(path.resolve())
-        gymnasium.register(
-            id=env_id,
-            entry_point="socnav_mj.gym:SocNavEnv",
-            kwargs={"task": task},
-            max_episode_steps=config.max_steps,
-        )
+        for version in task_versions(name):  # the older versions of [versions], then the newest
+            env_id = task_env_id(name, version)
+            ids.append(env_id)
+            TASK_IDS[env_id] = name
+            if env_id in gymnasium.registry:
+                continue
+            config = load_config(env_id, robot="holonomic")
+            # Built-in tasks and older versions are made by id; a user's newest version by
+            # path, so the id also works in a process that has not added the folder (a
+            # spawned vector-env worker).
+            newest = version == task_versions(name)[-1]
+            user = path.resolve().parent != builtin
+            task = str(path.resolve()) if user and newest else env_id
+            gymnasium.register(
+                id=env_id,
+                entry_point="socnav_mj.gym:SocNavEnv",
+                kwargs={"task": task},
+                max_episode_steps=config.max_steps,
+            )
     return ids
 
 

@@ -119,7 +119,7 @@ def test_suite_load_by_lower_case_name_matches_the_canonical_name():
         np.testing.assert_array_equal(a[key], b[key])
 
 
-@pytest.mark.parametrize("name", ["circle16", "socnav_mj/Circle15-v1", "Circle", "nope.toml"])
+@pytest.mark.parametrize("name", ["circle16", "socnav_mj/Circle15-v2", "Circle", "nope.toml"])
 def test_unknown_name_lists_the_known_tasks(name):
     with pytest.raises(TaskConfigError, match=r"unknown task|does not exist") as info:
         suite.load(name)

@@ -55,7 +55,7 @@ BAD_TOML = [
      r"\[time\] control_dt = '0.25': must be a finite number > 0"),
     ("circle15", "time_limit = 30.0 ", "time_limit = inf ", r"\[time\] time_limit = inf: must be a finite number > 0"),
     ("circle15", 'name = "Circle15"', 'name = "Circle 15"', r"name = 'Circle 15': must be a string matching"),
-    ("circle15", 'name = "Circle15"', 'name = "Circle15"\nversion = -1', r"version = -1: must be an integer >= 0"),
+    ("circle15", "version = 1 ", "version = -1 ", r"version = -1: must be an integer >= 0"),
     ("circle15", "robot_visible = false", 'robot_visible = "false"',
      r"\[crowd\] robot_visible = 'false': must be true or false"),
     ("circle15", "num_pedestrians = 15", "num_pedestrians = 15.5",
@@ -118,4 +118,4 @@ def test_good_values_still_load_with_their_types():
     cfg = load_config("Circle15", max_speed=1, num_pedestrians=3, robot_visible=True)
     assert cfg.max_speed == 1.0 and isinstance(cfg.max_speed, float)
     assert cfg.num_pedestrians == 3 and cfg.crowd["robot_visible"] is True
-    assert cfg.pedestrian_radius == 0.3 and cfg.radius == 0.3 and cfg.version == 0
+    assert cfg.pedestrian_radius == 0.3 and cfg.radius == 0.3 and cfg.version == 1  # newest

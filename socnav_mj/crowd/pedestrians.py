@@ -1,18 +1,27 @@
-"""Pedestrian motion through navground's C++ world loop.
+"""Pedestrian motion: CrowdNav-exact ORCA (`orca.OrcaCrowd`) or navground's C++ world loop.
 
+Model "orca" (the tasks' crowd from task version v1) moves pedestrians exactly as CrowdNav's
+ORCA humans do: each step, CrowdNav's preferred velocity (towards the goal, min(1, distance)
+m/s), one synchronous RVO2 solve (`OrcaCrowd.step`, a compiled kernel), then p += v dt. No
+navground world is built; `reset` and `teleport` only set arrays. With `robot_visible` the robot
+is an extra sensed RVO2 agent (its body radius + CrowdNav's 0.01 m), not solved for.
+
+Models "orca_navground" (the tasks' crowd at v0), "social_force" and "hrvo" run navground.
 One `navground.sim.World` holds every pedestrian; `Crowd.step` is one `world.update(dt)` call,
 so the per-agent work (neighbour search, ORCA's linear programs) runs in C++. The only Python per
 step is reading positions and velocities, and re-targeting the few pedestrians within 1 m of
 their goals (below).
 
-CrowdNav settings for ORCA humans (crowd_sim/envs/policy/orca.py): radius 0.3 m (+0.01 m, as
-CrowdNav inflates every rvo2 radius), preferred speed 1 m/s, neighbour distance 10 m (navground's
+"orca_navground" uses CrowdNav's settings for ORCA humans (crowd_sim/envs/policy/orca.py): radius
+0.3 m (+0.01 m, as CrowdNav inflates every rvo2 radius), preferred speed 1 m/s, neighbour distance 10 m (navground's
 range is 2 x horizon, so horizon 5), at most 10 neighbours, time horizon 5 s. CrowdNav's preferred
 velocity points at the goal with magnitude min(1, distance): we reproduce it by setting the
 target speed of every pedestrian within 1 m of its goal to its distance, so it slows down and
-keeps reacting instead of parking. Known residual differences (see reference notes): navground
-caps the ORCA speed at |preferred velocity| where CrowdNav caps it at v_pref, computes in
-float32, and pushes overlapping neighbours out to a small gap.
+keeps reacting instead of parking. Known residual differences (docs/crowd.md): navground
+caps the ORCA speed at |preferred velocity| where CrowdNav caps it at v_pref, inflates only the
+agent's own radius, computes in float32, and pushes overlapping neighbours out to a small gap.
+navground's `desired_velocity_towards_point` at the agent's own position returns garbage; the
+point target's 1e-3 m tolerance keeps a pedestrian on its goal off it (it stays put; tested).
 
 The robot is invisible to pedestrians by default (CrowdNav's default). With `robot_visible`, the
 robot is an extra navground agent whose pose and velocity we overwrite from MuJoCo before every
@@ -26,12 +35,17 @@ import math
 import numpy as np
 from navground import core, sim
 
-CROWD_MODELS = ("orca", "social_force", "hrvo")
-_BEHAVIOR_TYPES = {"orca": "ORCA", "social_force": "SocialForce", "hrvo": "HRVO"}
+from socnav_mj.crowd.orca import OrcaCrowd, preferred_velocities
+
+#: "orca": CrowdNav-exact ORCA (`OrcaCrowd`); "orca_navground": navground's ORCA behaviour (the
+#: crowd of task version v0, which crowds more: close pairs on 11-34 % of steps vs CrowdNav's
+#: 0.7-4.8 %); "social_force", "hrvo": navground's behaviours
+CROWD_MODELS = ("orca", "orca_navground", "social_force", "hrvo")
+_BEHAVIOR_TYPES = {"orca_navground": "ORCA", "social_force": "SocialForce", "hrvo": "HRVO"}
 
 
 class Crowd:
-    """A navground world of pedestrians plus (optionally) a visible robot."""
+    """Pedestrians (CrowdNav-exact ORCA or a navground world) plus (optionally) a visible robot."""
 
     def __init__(
         self,
@@ -66,6 +80,17 @@ class Crowd:
         self._target_speed: list[float] = []
         self._goal_list: list[list[float]] = []
         self._index_stale = True
+        self._orca: OrcaCrowd | None = None
+        if model == "orca":
+            self._orca = OrcaCrowd(
+                radius=ped_radius,
+                v_pref=v_pref,
+                neighbor_dist=neighbor_dist,
+                max_neighbors=max_neighbors,
+                time_horizon=time_horizon,
+                radius_inflation=radius_inflation,
+            )
+        self._ready = False
 
     # -- construction ---------------------------------------------------------------------
     def _make_behavior(self) -> core.Behavior:
@@ -79,7 +104,7 @@ class Crowd:
         # Read the agent's own twist rather than the behaviour's memory of its last command, so
         # a reset or a corridor re-entry (velocity set to zero) is seen as such.
         behavior.assume_cmd_is_actuated = False
-        if self.model == "orca":
+        if self.model == "orca_navground":
             behavior.time_horizon = self.time_horizon
             behavior.static_time_horizon = self.time_horizon
             behavior.set("max_neighbors", self.max_neighbors)
@@ -96,6 +121,9 @@ class Crowd:
         self._slowed = [False] * n
         self._target_speed = [math.nan] * n
         self._goal_list = self.goals.tolist()
+        self._ready = True
+        if self._orca is not None:
+            return  # OrcaCrowd keeps no state besides these arrays
         if self._world is not None and len(self._agents) == n:
             # Same crowd size: reuse the world (building agents costs ~35 us each). Every agent
             # is put at rest with no command history, and the neighbour index is refreshed, so a
@@ -196,8 +224,11 @@ class Crowd:
         robot_velocity: np.ndarray | None = None,
     ) -> None:
         """Advance every pedestrian by `dt`; the robot's state matters only when visible."""
-        if self._world is None:
+        if not self._ready:
             raise RuntimeError("Crowd.step called before Crowd.reset")
+        if self._orca is not None:
+            self._step_orca(dt, robot_position, robot_velocity)
+            return
         if self._robot_agent is not None and robot_position is not None:
             self._robot_agent.position = robot_position
             self._robot_agent.velocity = robot_velocity
@@ -212,6 +243,19 @@ class Crowd:
         self.velocities = (self.positions - previous) / dt
         self._retarget_near_goal()
 
+    def _step_orca(
+        self, dt: float, robot_position: np.ndarray | None, robot_velocity: np.ndarray | None
+    ) -> None:
+        """CrowdNav's human step: preferred velocity, one ORCA solve from the same state, and
+        p += v dt. Goals are never reassigned and nobody parks at the goal (CrowdNav's)."""
+        pref = preferred_velocities(self.positions, self.goals)
+        extra: tuple = (None, None, None)
+        if self.robot_visible and robot_position is not None:
+            extra = (np.reshape(robot_position, (1, 2)), np.reshape(robot_velocity, (1, 2)),
+                     self.robot_radius)
+        self.velocities = self._orca.step(self.positions, self.velocities, pref, dt, *extra)
+        self.positions = self.positions + self.velocities * dt
+
     def _refresh_index(self) -> None:
         """Make positions written from Python visible to navground's neighbour search.
 
@@ -225,15 +269,17 @@ class Crowd:
 
     def teleport(self, i: int, position: np.ndarray, goal: np.ndarray) -> None:
         """Move pedestrian `i` to `position` at rest and give it a new goal (corridor re-entry)."""
-        self._index_stale = True
-        self._rest(self._agents[i], position)
         self.positions[i] = position
         self.velocities[i] = 0.0
         self.goals[i] = goal
+        if self._orca is not None:
+            return  # the next step senses it there, at rest (all state is in these arrays)
+        self._index_stale = True
+        self._rest(self._agents[i], position)
         self._goal_list[i] = [float(goal[0]), float(goal[1])]
         self._slowed[i] = False
         self._set_target(i, speed=None, new_goal=True)
 
     @property
     def num_pedestrians(self) -> int:
-        return len(self._agents)
+        return len(self.positions)

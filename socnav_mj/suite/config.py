@@ -366,6 +366,12 @@ def task_folders() -> list[Path]:
 
 
 def _read_header(path: Path) -> tuple[str, int]:
+    name, version, _ = _read_versions(path)
+    return name, version
+
+
+def _read_versions(path: Path) -> tuple[str, int, dict[int, dict[str, Any]]]:
+    """(name, newest version, {older version: its overrides}) of a task file."""
     try:
         raw = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
@@ -375,7 +381,51 @@ def _read_header(path: Path) -> tuple[str, int]:
     specs = SCHEMA["top level"]
     name = _check(str(path), "name", raw["name"], specs["name"])
     version = _check(str(path), "version", raw.get("version", 0), specs["version"])
-    return name, version
+    return name, version, _older_versions(str(path), raw, version)
+
+
+def _older_versions(source: str, raw: dict[str, Any], version: int) -> dict[int, dict[str, Any]]:
+    """The `[versions]` table: `v<N> = { section = { key = value } }` for each older N that
+    stays registered.
+
+    A behaviour change is a new version, as in gymnasium: the TOML describes the newest one and
+    each older version lists the keys that give back its behaviour, as a partial task table
+    merged over the newest (`v0 = { crowd = { model = "orca_navground" } }`), so every versioned
+    value goes through the same schema checks as the TOML itself.
+    """
+    table = raw.get("versions", {})
+    if not isinstance(table, dict):
+        raise TaskConfigError(f"{source}: versions must be a [versions] table, got {table!r}")
+    out: dict[int, dict[str, Any]] = {}
+    for key, patch in table.items():
+        match = re.fullmatch(r"v(\d+)", key)
+        if match is None or int(match[1]) >= version:
+            raise TaskConfigError(
+                f"{source}: [versions] {key}: must be v<N> with N below version ({version})")
+        if not isinstance(patch, dict) or not patch:
+            raise TaskConfigError(f"{source}: [versions] {key} must be a non-empty table")
+        _check_keys(source, f"versions.{key}", patch, (*_REQUIRED_SECTIONS, "description"))
+        out[int(match[1])] = patch
+    return dict(sorted(out.items()))
+
+
+def _merged(base: dict[str, Any], patch: dict[str, Any]) -> dict[str, Any]:
+    """`base` with `patch` merged in, table by table."""
+    out = dict(base)
+    for key, value in patch.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merged(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def task_versions(name: str) -> list[int]:
+    """Every registered version of a task (the older ones of its `[versions]` table, then the
+    newest), oldest first."""
+    path = resolve_task(name)
+    _, version, older = _read_versions(path)
+    return [*older, version]
 
 
 def task_entries() -> dict[str, tuple[Path, int]]:
@@ -405,16 +455,21 @@ def task_files() -> dict[str, Path]:
 
 def resolve_task(name_or_path: str | Path) -> Path:
     """The TOML file of a task given by name, case-insensitively ('circle15'), by gymnasium id
-    ('Circle15-v0', 'socnav_mj/Circle15-v0') or by path."""
+    ('Circle15-v1', 'socnav_mj/Circle15-v0', any registered version) or by path."""
+    return _resolve(name_or_path)[0]
+
+
+def _resolve(name_or_path: str | Path) -> tuple[Path, int | None]:
+    """(TOML file, the version asked for; None: the newest)."""
     path = Path(name_or_path)
     if path.suffix == ".toml":
         if path.is_file():
-            return path
+            return path, None
         raise TaskConfigError(f"task file {name_or_path} does not exist")
     entries = task_entries()
     text = str(name_or_path)
     if text in entries:
-        return entries[text][0]
+        return entries[text][0], None
     match = re.fullmatch(r"(?:socnav_mj/)?(?P<name>[^/]+?)(?:-v(?P<version>\d+))?", text)
     if match:
         by_lower = {name.lower(): (name, entry) for name, entry in entries.items()}
@@ -422,9 +477,13 @@ def resolve_task(name_or_path: str | Path) -> Path:
         if found is not None:
             name, (file, version) = found
             if match["version"] is None or int(match["version"]) == version:
-                return file
+                return file, None
+            older = _read_versions(file)[2]
+            if int(match["version"]) in older:
+                return file, int(match["version"])
+            known = ", ".join(env_id(name, v) for v in [*older, version])
             raise TaskConfigError(
-                f"unknown task {text!r}: {name} is at version {version} ({env_id(name, version)})"
+                f"unknown task {text!r}: {name} is at version {version} (registered: {known})"
             )
     raise TaskConfigError(f"unknown task {text!r}; known tasks: {sorted(entries)}")
 
@@ -432,7 +491,7 @@ def resolve_task(name_or_path: str | Path) -> Path:
 # -- parsing and checking -----------------------------------------------------------------------
 def parse_config(raw: dict[str, Any], source: str) -> TaskConfig:
     """Check a decoded TOML table against the schema and build the TaskConfig."""
-    allowed = {*SCHEMA["top level"], *_REQUIRED_SECTIONS}
+    allowed = {*SCHEMA["top level"], *_REQUIRED_SECTIONS, "versions"}
     _check_keys(source, "top level", raw, allowed)
     if "name" not in raw:
         raise TaskConfigError(f"{source}: missing name")
@@ -502,14 +561,21 @@ def validate(cfg: TaskConfig) -> None:
 
 
 def load_config(name_or_path: str | Path, **overrides: Any) -> TaskConfig:
-    """Load a task by name ('Circle15', 'circle15', 'Circle15-v0') or TOML path, then apply
-    keyword overrides."""
-    path = resolve_task(name_or_path)
+    """Load a task by name ('Circle15', 'circle15': the newest version), gymnasium id
+    ('Circle15-v0': that version) or TOML path, then apply keyword overrides.
+
+    An older version is the newest TOML with its `[versions] v<N>` table merged in (the
+    caller's overrides then apply), and carries its own version number."""
+    path, version = _resolve(name_or_path)
     try:
         raw = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise TaskConfigError(f"{path}: broken TOML: {exc}") from exc
     cfg = parse_config(raw, str(path))
+    older = _older_versions(str(path), raw, cfg.version)  # checked on every load
+    if version is not None:
+        raw = _merged({k: v for k, v in raw.items() if k != "versions"}, older[version])
+        cfg = parse_config({**raw, "version": version}, str(path))
     return apply_overrides(cfg, **overrides)
 
 

@@ -81,8 +81,8 @@ def check_identity(stored: Mapping[str, Any], requested: Mapping[str, Any], keys
 
 
 def resume_hint(command: Sequence[str], flag: str | None = "--resume") -> str:
-    """The one-line hint printed when a run stops early: the exact command, with `flag` (collect
-    resumes from its shards without one: `flag=None`)."""
+    """The one-line hint printed when a run stops early: the exact command, with `flag` appended
+    (`flag=None` for a command that continues without one)."""
     cmd = list(command)
     if flag is not None and flag not in cmd:
         cmd.append(flag)

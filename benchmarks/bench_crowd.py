@@ -7,11 +7,12 @@ shared machine's load hits all alike:
     the compiled (numba) step the tasks use;
   - `orca_numpy`: the same loop with the numpy reference solver (`backend="numpy"`);
   - `navground_crowd`: `socnav_mj.crowd.Crowd.step` (navground's world update plus reading the
-    state back and re-targeting pedestrians near their goals: today's cost of a crowd step);
+    state back and re-targeting pedestrians near their goals: the v0 crowd's step);
   - `navground_update`: the bare `world.update(dt)` inside it (navground's C++ loop only).
 Medians over repeats of the per-step CPU time are reported, with the ratios of `orca` to both.
 The numba compile cost is measured in fresh processes: the first `OrcaCrowd.step` with an empty
-cache (compiling) and again with the cache that run wrote (loading), import time excluded.
+cache (compiling) and again with the cache that run wrote (loading), numba's import included
+(the kernel module is imported on the first compiled step).
 
     python benchmarks/bench_crowd.py [--episodes 10] [--repeats 7]
 

@@ -2,7 +2,8 @@
 
 The machines are shared and noisy, so each number comes with a reference measured right
 beside it: the bare navground world update of the same crowd (the floor any crowd simulation
-pays) and the bare MuJoCo substeps of the same scene. `overhead_vs_physics_crowd` is the share
+pays; for the CrowdNav-exact crowd of v1 tasks, which has no navground world, its preferred
+velocities plus compiled ORCA solve, `crowd_world_update_us` all the same) and the bare MuJoCo substeps of the same scene. `overhead_vs_physics_crowd` is the share
 of a step the task itself adds on top of those two.
 """
 
@@ -118,11 +119,20 @@ def bench_env(task: str, robot: str | None = None, steps: int = 5000, dynamics: 
     dt = env.config.control_dt
     nsub = n_substeps(env.physics, dt)
     m, d = env.physics.model.ptr, env.physics.data.ptr
+    if crowd._world is not None:  # navground's crowds: its C++ world update alone
+        def crowd_core():
+            crowd._world.update(dt)
+    else:  # the CrowdNav-exact crowd (v1): its compiled ORCA solve alone
+        from socnav_mj.crowd.orca import preferred_velocities
+
+        def crowd_core():
+            pref = preferred_velocities(crowd.positions, crowd.goals)
+            crowd._orca.step(crowd.positions, crowd.velocities, pref, dt)
     per = max(steps // rounds, 1)
     best = {"env": np.inf, "world": np.inf, "crowd": np.inf, "physics": np.inf, "reset": np.inf}
     for _ in range(rounds):
         best["env"] = min(best["env"], _time_loop(env_step, per, repeats=1))
-        best["world"] = min(best["world"], _time_loop(lambda: crowd._world.update(dt), per, repeats=1))
+        best["world"] = min(best["world"], _time_loop(crowd_core, per, repeats=1))
         best["crowd"] = min(best["crowd"], _time_loop(lambda: crowd.step(dt), per, repeats=1))
         # the bare substeps of a driving robot (wheels spinning, rollers in contact), as in a step
         env.task.robot.apply_command(env.physics, np.array([0.6, 0.3]))

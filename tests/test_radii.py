@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from socnav_mj.crowd.pedestrians import Crowd
 from socnav_mj.gym import SocNavEnv
 from socnav_mj.policies import make_policy
 
@@ -81,7 +82,11 @@ def test_crowd_and_rendering_use_the_pedestrian_radius(circle):
     circle.reset(seed=0)
     crowd = circle.task.crowd
     assert crowd.ped_radius == PED_RADIUS and crowd.robot_radius == ROBOT_RADIUS
-    assert all(agent.radius == pytest.approx(PED_RADIUS) for agent in crowd._agents)
+    assert crowd.model == "orca" and crowd._orca.radius == pytest.approx(PED_RADIUS)
+    assert crowd._orca.rvo_radius == pytest.approx(PED_RADIUS + 0.01)  # CrowdNav's inflation
+    navground = Crowd(model="orca_navground", ped_radius=PED_RADIUS)
+    navground.reset(np.zeros((1, 2)), np.ones((1, 2)))
+    assert navground._agents[0].radius == pytest.approx(PED_RADIUS)
     model = circle.physics.model
     assert model.geom_size[model.name2id("pedestrian_0", "geom"), 0] == pytest.approx(PED_RADIUS)
 

@@ -28,7 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-TASK = "Corridor5KeepRight"
+#: v0, the crowd (navground's ORCA) the shipped base and every committed DSRL result were made on. On
+#: v1 (CrowdNav-exact ORCA) the same seed-0 demo ends level with the base but dips 4 episodes in 20
+#: below it in its second window (docs/results.md); the bases are to be rebuilt on v1 first.
+TASK = "Corridor5KeepRight-v0"
 BUILD_BASE = ("socnav-mj build-base --algo qsm --seeds 0 1 2 --out runs/base_qsm "
               "--export assets/policies/base_qsm_multiseed.pt")
 

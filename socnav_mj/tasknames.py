@@ -8,24 +8,38 @@ spellings never make two run folders.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 
 def canonical_task(task: str | Path) -> str:
-    """The task's name when the spelling means its newest version ('circle15', 'Circle15-v1'
-    -> 'Circle15'), 'Name-vN' for an older registered version, a TOML path unchanged.
+    """The one recorded name of a task in any spelling: 'Name-vN' with its version ('circle15' ->
+    'Circle15-v1', 'socnav_mj/Circle15-v0' -> 'Circle15-v0'), a TOML path unchanged.
 
-    Raises `TaskConfigError` (a ValueError) naming the known tasks for an unknown one.
+    The version is always written, so a record keeps meaning the dynamics it was made with when a
+    newer version becomes the default. Raises `TaskConfigError` (a ValueError) naming the known
+    tasks for an unknown one.
     """
-    from socnav_mj.suite.config import load_config, task_entries
+    from socnav_mj.suite.config import load_config
 
     text = str(task)
     if text.endswith(".toml"):
         load_config(text)  # it must exist and parse
         return text
     cfg = load_config(text)
-    newest = task_entries()[cfg.name][1]
-    return cfg.name if cfg.version == newest else f"{cfg.name}-v{cfg.version}"
+    return f"{cfg.name}-v{cfg.version}"
+
+
+def recorded_task(name: str) -> str:
+    """A task name read back from a run record, in `canonical_task`'s form.
+
+    Records written before tasks had versions name the bare task ('Circle15'), which then could
+    only mean v0: read that way, an old run resumes on v0 and is refused on v1.
+    """
+    text = str(name)
+    if text.endswith(".toml") or re.search(r"-v\d+$", text):
+        return text
+    return f"{text}-v0"
 
 
 def task_env_id(task: str | Path) -> str:

@@ -32,6 +32,7 @@ from socnav_mj.pipeline.common import ConfigMismatchError, PipelineError, RunDir
 from socnav_mj.pipeline.distill import DistillSpec, distill, load_pool
 from socnav_mj.pipeline.distill import register as register_distill
 from socnav_mj.policies import load_base_policy
+from socnav_mj.tasknames import canonical_task
 
 torch.set_num_threads(1)
 SMALL = dict(task="Circle15", robot="holonomic", num_pedestrians=5)
@@ -94,7 +95,7 @@ def test_collect_keeps_only_successful_episodes(orca_data: Path) -> None:
 def test_collect_metadata_and_seeds(orca_data: Path) -> None:
     ds = load_dataset(orca_data)
     m, a = ds.metadata, ds.arrays
-    assert (m["task"], m["robot"], m["seed"], m["episodes_per_expert"]) == ("Circle15", "holonomic", 0, ORCA_EPISODES)
+    assert (m["task"], m["robot"], m["seed"], m["episodes_per_expert"]) == (canonical_task("Circle15"), "holonomic", 0, ORCA_EPISODES)
     (e,) = m["experts"]
     assert (e["path"], e["kind"], e["tried"], e["kept"]) == ("ref:orca", "reference", ORCA_EPISODES, int(a["ep_kept"].sum()))
     assert {"torch", "numpy", "mujoco", "navground"} <= set(m["versions"])
@@ -487,7 +488,7 @@ def test_build_base_stops_before_distill_when_no_episode_succeeded(tmp_path: Pat
     (experts / "qsm_s0.pt").write_bytes(b"stand-in")
     monkeypatch.setattr(bb, "resolve_expert",
                         lambda path, env=None: Expert(Still(), path, "sha", "reference", algo="still"))
-    with pytest.raises(PipelineError, match="succeeded in 0 of 6 Circle15 episodes"):
+    with pytest.raises(PipelineError, match=f"succeeded in 0 of 6 {canonical_task('Circle15')} episodes"):
         bb.build_base("qsm", [0], tmp_path / "build", task="Circle15", num_pedestrians=5,
                       episodes_collect=6, steps_distill=5, experts_dir=experts, progress=False)
     record = json.loads((tmp_path / "build" / "build.json").read_text())

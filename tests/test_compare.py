@@ -17,8 +17,9 @@ from socnav_mj.nets import GraphEncoder
 from socnav_mj.pipeline import adapt as adapt_mod
 from socnav_mj.pipeline import compare as cmp
 from socnav_mj.pipeline.adapt import AdaptSettings, adapt_seed
+from socnav_mj.tasknames import canonical_task
 
-TASK = "Corridor5KeepRight"
+TASK = canonical_task("Corridor5KeepRight")  # the recorded, versioned name the folders carry
 TINY = {"learning_starts": 30, "batch_size": 16, "hidden": [16, 16], "embed_dim": 8}  # as test_adapt
 SETS = [x for k, v in TINY.items() for x in ("--set", f"dsrl.{k}={v}".replace(" ", ""))]
 
@@ -236,7 +237,7 @@ def test_bad_method_is_refused_before_anything_is_written(tmp_path: Path,
 
 
 @pytest.mark.parametrize("bad, words", [
-    (["--tasks", "NoSuchTask"], ["NoSuchTask", "known tasks", TASK]),
+    (["--tasks", "NoSuchTask"], ["NoSuchTask", "known tasks", "Corridor5KeepRight"]),
     (["--tasks", TASK, "--set", "noise_bound=3.0"], ["METHOD.KEY=VALUE"]),
     (["--tasks", TASK, "--set", "dppo.clip=0.2"], ["dppo", "--methods"]),
     (["--tasks", TASK, "--set", "dsrl.no_such_key=1"], ["no_such_key"]),

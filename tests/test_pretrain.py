@@ -86,7 +86,7 @@ def test_tiny_run_end_to_end(algo: str, tmp_path: Path, capsys: pytest.CaptureFi
         assert (out / name).is_file(), name
     assert any((out / "tb").iterdir())
     cfg = json.loads((out / "config.json").read_text())
-    assert cfg["algo"] == algo and cfg["task"] == "Square30" and cfg["seed"] == 0
+    assert cfg["algo"] == algo and cfg["task"] == "Square30-v0" and cfg["seed"] == 0
     assert cfg["hparams"]["batch_size"] == 32 and cfg["versions"]["torch"].startswith("2.")
     assert cfg["command"][:2] == ["socnav-mj", "pretrain"]
     prog = rows(out / "progress.csv")

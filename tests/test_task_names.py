@@ -100,7 +100,22 @@ def test_older_version_in_any_spelling_is_its_own_task(command: str) -> None:
 
 
 def test_canonical_names() -> None:
-    assert {canonical_task(s) for s in SPELLINGS} == {"Circle15"}
-    assert canonical_task("circle15-v0") == ("Circle15" if NEWEST == 0 else "Circle15-v0")
+    assert {canonical_task(s) for s in SPELLINGS} == {f"Circle15-v{NEWEST}"}
+    assert canonical_task("circle15-v0") == "Circle15-v0"
     with pytest.raises(ValueError, match="unknown task 'Circle99'"):
         canonical_task("Circle99")
+
+
+def test_records_without_a_version_mean_v0() -> None:
+    """A run recorded before task versions named the bare task: it resumes on v0, never on v1."""
+    from socnav_mj.pipeline.common import ConfigMismatchError
+    from socnav_mj.pipeline.pretrain import check_same_run
+    from socnav_mj.tasknames import recorded_task
+
+    assert recorded_task("Circle15") == "Circle15-v0"
+    assert recorded_task("Circle15-v1") == "Circle15-v1"
+    old = {"algo": "qsm", "task": "Square30", "robot": "holonomic", "seed": 0}
+    check_same_run(old, {**old, "task": canonical_task("Square30-v0")}, "old run")
+    if NEWEST > 0:
+        with pytest.raises(ConfigMismatchError, match="task"):
+            check_same_run(old, {**old, "task": canonical_task("Square30")}, "old run")

@@ -597,6 +597,10 @@ def _check_same(old: dict[str, Any], new: dict[str, Any], run_dir: Path) -> None
         a, b = json.loads(json.dumps(old.get(key))), json.loads(json.dumps(new.get(key)))
         if key == "identity" and isinstance(a, dict):  # runs recorded before these left identity
             a = {k: v for k, v in a.items() if k not in RESOLVED_IN_METHOD_CONFIG}
+            if isinstance(a.get("task"), str):  # a bare name recorded before task versions meant v0
+                from socnav_mj.tasknames import recorded_task
+
+                a["task"] = recorded_task(a["task"])
         if a != b:
             if isinstance(a, dict) and isinstance(b, dict):
                 diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))

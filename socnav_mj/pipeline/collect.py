@@ -381,15 +381,11 @@ class CollectSpec:
 
 
 def normalize_task(task: str) -> str:
-    """Any spelling `load_config` takes ('square30', 'socnav_mj/Square30-v0') -> the one recorded
-    name (`canonical_task`), so a resume spelled differently is the same run."""
-    from socnav_mj.suite.config import TaskConfigError
+    """Any spelling `load_config` takes -> the one recorded, versioned name (`canonical_task`), so a
+    resume spelled differently is the same run; an unknown task is a one-line ValueError."""
     from socnav_mj.tasknames import canonical_task
 
-    try:
-        return canonical_task(task)
-    except TaskConfigError as exc:
-        raise PipelineError(str(exc)) from None
+    return canonical_task(task)
 
 
 def _env_factory(spec: CollectSpec) -> Callable[[], Any]:

@@ -178,8 +178,17 @@ def validate(methods: Sequence[str], tasks: Sequence[str], robot: str, base: str
     bad_m = [m for m in methods if m not in known_m]
     if bad_m:
         raise CompareError(f"unknown method(s) {bad_m}; registered adaptation methods: {known_m}")
+    from socnav_mj.tasknames import canonical_task
+
     known_t = sorted(task_files())
-    bad_t = [t for t in tasks if t not in known_t]
+
+    def known(task: str) -> bool:
+        try:
+            return canonical_task(task) == task  # the recorded (versioned) name names the folder
+        except ValueError:
+            return False
+
+    bad_t = [t for t in tasks if not known(t)]
     if bad_t:
         raise CompareError(f"unknown task(s) {bad_t}; known tasks: {known_t}")
     overrides = parse_method_sets(sets, methods)

@@ -107,15 +107,11 @@ def train_episode_seed(seed: int, episode: int) -> int:
 
 
 def normalize_task(task: str) -> str:
-    """Any spelling `load_config` takes ('square30', 'socnav_mj/Square30-v0') -> the one recorded
-    name (`canonical_task`), so a resume spelled differently is the same run."""
-    from socnav_mj.suite.config import TaskConfigError
+    """Any spelling `load_config` takes -> the one recorded, versioned name (`canonical_task`), so a
+    resume spelled differently is the same run; an unknown task is a one-line ValueError."""
     from socnav_mj.tasknames import canonical_task
 
-    try:
-        return canonical_task(task)
-    except TaskConfigError as exc:
-        raise PipelineError(str(exc)) from None
+    return canonical_task(task)
 
 
 def make_env(task: str, robot: str) -> Any:
@@ -243,7 +239,12 @@ def identity(record: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def check_same_run(stored: Mapping[str, Any], requested: Mapping[str, Any], source: str) -> None:
-    """Raise ConfigMismatchError naming every identity field that differs."""
+    """Raise ConfigMismatchError naming every identity field that differs (a bare task name
+    recorded before task versions is read as v0)."""
+    from socnav_mj.tasknames import recorded_task
+
+    if isinstance(stored.get("task"), str):
+        stored = {**stored, "task": recorded_task(stored["task"])}
     check_identity(stored, requested, IDENTITY_KEYS, source)
 
 

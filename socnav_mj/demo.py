@@ -1,6 +1,6 @@
 """The main job (`make demo`): DSRL adapts the shipped base policy to Corridor5KeepRight on the mecanum rover.
 
-    python -m socnav_mj.demo [--episodes 80] [--window 20] [--out runs/demo] [--base PATH] [--no-video]
+    python -m socnav_mj.demo [--episodes 80] [--window 20] [--out runs/demo] [--base PATH] [--no-video] [--preset NAME] [--task NAME]
 
 A short budget (under 5 minutes on 2 cores, start-up included): one seed, `--episodes` training
 episodes with the paired base reference (socnav_mj.pipeline.adapt), DSRL with the project's default
@@ -91,6 +91,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="runs/demo")
     p.add_argument("--base", default=None, help="base checkpoint (default: the shipped one)")
     p.add_argument("--no-video", action="store_true")
+    p.add_argument("--preset", default=None,
+                   help="a [presets.NAME] table of baselines/dsrl.toml, e.g. paper_box (the paper's +-3 box)")
+    p.add_argument("--task", default=TASK, help=f"the task (default {TASK}; e.g. Corridor5KeepRight-v1)")
     args = p.parse_args(argv)
     t0 = time.perf_counter()
     if not args.no_video:
@@ -137,21 +140,22 @@ def main(argv: list[str] | None = None) -> int:
               flush=True)
     out = Path(args.out)
     run = out / "run"
-    settings = AdaptSettings(task=TASK, method="dsrl", base=str(base_path), robot="mecanum",
+    settings = AdaptSettings(task=args.task, method="dsrl", base=str(base_path), robot="mecanum",
+                             preset=args.preset,
                              episodes=args.episodes, overrides={"learning_starts": args.learning_starts},
                              traj_window=min(args.window, args.episodes))
-    print(f"DSRL on {TASK} (mecanum rover), base {base_path} ({base.checksum()[:12]}), "
+    print(f"DSRL on {args.task} (mecanum rover), base {base_path} ({base.checksum()[:12]}), "
           f"{args.episodes} episodes, seed {args.seed} -> {out}", flush=True)
     resume = (run / f"seed_{args.seed}" / "checkpoint.pt").exists()
     result = adapt(settings, [args.seed], run, resume=resume, window=args.window, base=base)
     t_train = time.perf_counter() - t0
 
-    analysis = analyse_run(run, window=args.window, task=TASK)
+    analysis = analyse_run(run, window=args.window, task=args.task)
     seed_dir = run / f"seed_{args.seed}"
-    curves = plot_learning_curves({TASK: analysis}, out / "curves.png")
+    curves = plot_learning_curves({args.task: analysis}, out / "curves.png")
     episodes = select_episodes(seed_dir, 3, window=args.window)
-    traj = plot_trajectories([(TASK, seed_dir, episodes)], out / "trajectories.png")
-    js, md = write_summary({TASK: analysis}, out, name="metrics")
+    traj = plot_trajectories([(args.task, seed_dir, episodes)], out / "trajectories.png")
+    js, md = write_summary({args.task: analysis}, out, name="metrics")
     video = None
     if not args.no_video and episodes:
         from socnav_mj.pipeline.adapt import train_seed
@@ -182,7 +186,7 @@ def summary_screen(analysis: dict, args: argparse.Namespace, t_train: float, wal
             ("violations per step", "violation_rate", "{:.3f}", "{:+.3f}"),
             ("collision rate", "collision_rate", "{:.2f}", "{:+.2f}"),
             ("return", "return", "{:.2f}", "{:+.2f}")]  # fmt: skip
-    lines = [f"DSRL on {TASK}, mecanum rover, seed {args.seed}: {args.episodes} training episodes, "
+    lines = [f"DSRL on {args.task}, mecanum rover, seed {args.seed}: {args.episodes} training episodes, "
              f"each paired with the unsteered base on the same scenario",
              f"final window (episodes {final['episodes'] - w + 1}..{final['episodes']}):",
              f"  {'':<21}{'base':>8}{'DSRL':>8}{'change':>9}"]  # fmt: skip

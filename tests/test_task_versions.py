@@ -57,7 +57,12 @@ def test_v0_reproduces_its_episodes_bit_for_bit_and_v1_differs(task, visible):
 
 def test_every_task_has_v0_and_v1_and_v1_is_the_default():
     socnav_mj.register_all()
-    for name in task_files():
+    from socnav_mj._paths import TASKS_DIR
+
+    # the built-in tasks (other tests register folders of their own, at version 0)
+    builtin = [name for name, path in task_files().items() if path.parent == TASKS_DIR]
+    assert len(builtin) == 6
+    for name in builtin:
         assert task_versions(name) == [0, 1]
         for version in (0, 1):
             assert f"socnav_mj/{name}-v{version}" in gymnasium.registry

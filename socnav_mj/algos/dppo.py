@@ -63,7 +63,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from socnav_mj.algos.dsrl import BaseChangedError, _adam
+from socnav_mj.algos.dsrl import DSRLAgent, _adam, frozen_base
 from socnav_mj.algos.hparams import (
     COUNT,
     DISCOUNT,
@@ -219,10 +219,7 @@ class DPPOAgent:
                  ped_dim: int = 4, seed: int = 0, device: str | torch.device = "cpu") -> None:
         self.cfg = cfg = config if config is not None else DPPOConfig.from_toml()
         self.device = torch.device(device)
-        dp = getattr(base, "policy", base)
-        if not isinstance(dp, DiffusionPolicy):
-            raise TypeError(f"base must be a DiffusionPolicy or BasePolicy, got {type(base).__name__}")
-        self.base = dp.freeze().to(self.device)
+        self.base = frozen_base(base, self.device)
         self.base_checksum = self.base.checksum()
         k = self.base.num_inference_steps
         if cfg.ft_denoising_steps > k:
@@ -356,13 +353,7 @@ class DPPOAgent:
                        "samples": float(samples)}
 
     # ------------------------------------------------------------------ base integrity, checkpoints
-    def assert_base_unchanged(self) -> None:
-        """Raise BaseChangedError unless the frozen base is bit-identical to what the agent got."""
-        now = self.base.checksum()
-        if now != self.base_checksum:
-            raise BaseChangedError(f"base policy changed during adaptation: {self.base_checksum} -> {now}")
-        if any(p.requires_grad for p in self.base.parameters()):
-            raise BaseChangedError("a base policy parameter requires gradients")
+    assert_base_unchanged = DSRLAgent.assert_base_unchanged  # same checksum and no-grad check
 
     def optimizers(self) -> list[torch.optim.Optimizer]:
         return [self.actor_optim, self.critic_optim]

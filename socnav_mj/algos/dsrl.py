@@ -107,6 +107,15 @@ class BaseChangedError(RuntimeError):
     """The frozen base policy's parameters changed: every DSRL result would be invalid."""
 
 
+def frozen_base(base: Any, device: torch.device) -> DiffusionPolicy:
+    """The DiffusionPolicy inside `base` (a BasePolicy or the policy itself), frozen, on `device`:
+    every adaptation method steers or copies it but never trains it."""
+    dp = getattr(base, "policy", base)
+    if not isinstance(dp, DiffusionPolicy):
+        raise TypeError(f"base must be a DiffusionPolicy or BasePolicy, got {type(base).__name__}")
+    return dp.freeze().to(device)
+
+
 @dataclass(frozen=True)
 class DSRLConfig:
     """Fields mirror baselines/dsrl.toml one to one (sources are given there)."""
@@ -226,10 +235,7 @@ class DSRLAgent:
     ) -> None:
         self.cfg = cfg = config if config is not None else DSRLConfig.from_toml()
         self.device = torch.device(device)
-        dp = getattr(base, "policy", base)
-        if not isinstance(dp, DiffusionPolicy):
-            raise TypeError(f"base must be a DiffusionPolicy or BasePolicy, got {type(base).__name__}")
-        self.base = dp.freeze().to(self.device)
+        self.base = frozen_base(base, self.device)
         self.base_checksum = self.base.checksum()
         self.action_dim = self.noise_dim = self.base.action_dim  # w has the action's shape (Ta = 1)
         with torch.random.fork_rng(devices=[]):

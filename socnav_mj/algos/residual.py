@@ -53,7 +53,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from socnav_mj.algos.dsrl import BaseChangedError, DSRLAgent, _adam, _encoder
+from socnav_mj.algos.dsrl import BaseChangedError, DSRLAgent, _adam, _encoder, frozen_base
 from socnav_mj.algos.hparams import (
     COUNT,
     DISCOUNT,
@@ -70,7 +70,6 @@ from socnav_mj.algos.hparams import (
 )
 from socnav_mj.algos.replay import Batch, obs_to_torch
 from socnav_mj.algos.sac_core import SACCore
-from socnav_mj.diffusion import DiffusionPolicy
 from socnav_mj.nets import GaussianActor, TwinQ
 
 __all__ = ["BaseChangedError", "ResidualAgent", "ResidualConfig", "compose"]
@@ -167,10 +166,7 @@ class ResidualAgent:
     ) -> None:
         self.cfg = cfg = config if config is not None else self.config_cls.from_toml()
         self.device = torch.device(device)
-        dp = getattr(base, "policy", base)
-        if not isinstance(dp, DiffusionPolicy):
-            raise TypeError(f"base must be a DiffusionPolicy or BasePolicy, got {type(base).__name__}")
-        self.base = dp.freeze().to(self.device)
+        self.base = frozen_base(base, self.device)
         self.base_checksum = self.base.checksum()
         self.action_dim = self.noise_dim = self.base.action_dim  # w has the action's shape (Ta = 1)
         with torch.random.fork_rng(devices=[]):

@@ -396,6 +396,7 @@ def adapt_seed(
     base: Any = None,
     crash_after: int | None = None,
     stop: StopSignals | None = None,
+    env_factory: Callable[[AdaptSettings], gymnasium.Env] | None = None,
 ) -> dict[str, Any]:
     """Train one run seed into `run_dir` (creating or resuming it); returns a small summary.
 
@@ -403,14 +404,17 @@ def adapt_seed(
     `crash_after` (tests): raise after that many episodes are logged, without checkpointing.
     `stop`: when it has caught SIGTERM/SIGINT, the episode in progress is finished, checkpointed
     and the run returns early with `stopped_by_signal` set.
+    `env_factory(settings)` builds the training env and the paired base env (default: the simulated
+    task; `socnav_mj.hitl` passes envs that drive a base over a link).
     """
     run_dir = Path(run_dir)
+    make_env = env_factory or _make_env
     torch.set_num_threads(settings.threads)
     spec = method_spec(settings.method)
     cfg = settings.method_config()
     base = base if base is not None else load_base(settings.base)
     agent = spec.make_agent(base, cfg, seed)
-    env = _make_env(settings)
+    env = make_env(settings)
     n_slots = env.unwrapped.task.num_slots
     if spec.learns_from == "rollouts":  # on-policy: whole episodes, then an update
         replay, loop = _rollout_learner(agent, seed)
@@ -465,7 +469,7 @@ def adapt_seed(
         env.close()
         raise
     train_env = _Recorder(env, loop)
-    base_env = _make_env(settings) if settings.paired_base else None
+    base_env = make_env(settings) if settings.paired_base else None
     policy = _PolicyView(loop.act)
 
     def checkpoint() -> None:
@@ -622,6 +626,7 @@ def adapt(
     progress: bool = True,
     window: int = 100,
     base: Any = None,
+    env_factory: Callable[[AdaptSettings], gymnasium.Env] | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) every seed into `out/seed_<s>/`, then summarise with the paper's protocol.
 
@@ -637,7 +642,8 @@ def adapt(
 
     out = Path(out)
     settings.method_config()  # unknown method, bad --preset / --set: fail now
-    _make_env(settings).close()  # bad task/robot/dynamics: fail before --out is created
+    if env_factory is None:
+        _make_env(settings).close()  # bad task/robot/dynamics: fail before --out is created
     if base is None:
         base = load_base(settings.base)  # once for all seeds (fails before any work if missing)
     runs: list[dict[str, Any]] = []
@@ -648,7 +654,8 @@ def adapt(
     with StopSignals() as stop:
         for s, sf in seed_folders.items():
             runs.append(adapt_seed(settings, s, sf.path, resume=resume and bool(sf.existing_data()),
-                                   progress=progress, base=base, stop=stop))
+                                   progress=progress, base=base, stop=stop,
+                                   env_factory=env_factory))
             if stop.stop:
                 break
     result: dict[str, Any] = {"task": settings.task, "method": settings.method, "out": str(out),

@@ -335,11 +335,14 @@ class DdsLink(BaseLink):
             return self._latest
 
     def wait_for_odometry(self, timeout_wall: float = 1.0) -> Odometry | None:
-        """Block until odometry newer than the call arrives (None after `timeout_wall` s)."""
+        """Block until odometry comes in that no earlier call has taken; the newest, or None.
+
+        Samples that arrived after the previous call on this link (`latest`, `now`, ...) count
+        as new, so `send`, `latest`, `wait_for_odometry` loses no reply to a race.
+        """
         deadline = time.monotonic() + float(timeout_wall)
         with self._lock:
             self._check_open()
-            self._drain()
             seen = self.odometry_received
             while True:
                 self._drain()

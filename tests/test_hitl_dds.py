@@ -214,6 +214,8 @@ def test_a_missing_network_interface_is_a_clear_error():
     ({"use_sim_time": 1}, "use_sim_time must be a bool"),
     ({"lease_duration_s": 0.05}, "lease_duration_s must be in 0.2..300"),
     ({"lease_duration_s": float("nan")}, "lease_duration_s"),
+    ({"peers": "10.0.0.2"}, "peers must be a tuple"),
+    ({"peers": ("ok", "<bad>")}, "peers"),
 ])  # fmt: skip
 def test_bad_config_values(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -226,6 +228,10 @@ def test_cyclone_configuration():
     assert "<LeaseDuration>1000ms</LeaseDuration>" in xml
     assert 'address="192.168.1.20"' in DdsConfig(network_interface="192.168.1.20").cyclone_xml()
     assert "NetworkInterface" not in DdsConfig(network_interface=None).cyclone_xml()
+    assert "Peers" not in xml
+    peers = DdsConfig(peers=("127.0.0.1", "robot.local")).cyclone_xml()
+    assert '<Peer address="127.0.0.1"/><Peer address="robot.local"/>' in peers
+    assert "<ParticipantIndex>auto</ParticipantIndex>" in peers
     before = os.environ.get("CYCLONEDDS_URI")
     DdsLink(DdsConfig(domain_id=domain(5))).close()
     assert os.environ.get("CYCLONEDDS_URI") == before

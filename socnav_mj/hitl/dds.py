@@ -25,6 +25,7 @@ The Cyclone configuration is built here and handed to `cyclonedds.domain.Domain`
 a name or an address opts in to a network, None lets Cyclone pick) and a short participant lease
 (`lease_duration_s`, 1 s) so that a killed peer drops out of the match within about that time and
 `alive()` turns False; a real base's lease is set by its own configuration (10 s unless set).
+`peers` adds unicast discovery for networks that drop multicast (many Wi-Fi set-ups).
 """
 
 from __future__ import annotations
@@ -88,6 +89,7 @@ class DdsConfig:
     network_interface: str | None = "lo"  # loopback only; a name or address opts in to a network
     use_sim_time: bool = True  # link clock from the base's /clock; False: the wall clock
     lease_duration_s: float = 1.0  # participant lease: how soon a killed peer is declared gone
+    peers: tuple[str, ...] = ()  # unicast discovery addresses, for networks without multicast
 
     def __post_init__(self) -> None:
         if isinstance(self.domain_id, bool) or not isinstance(self.domain_id, int) or not (
@@ -120,6 +122,10 @@ class DdsConfig:
                              f"interface name such as 'eth0' or an IP address, got {iface!r}")
         if not isinstance(self.use_sim_time, bool):
             raise ValueError(f"DdsConfig.use_sim_time must be a bool, got {self.use_sim_time!r}")
+        if not isinstance(self.peers, tuple) or not all(
+                isinstance(p, str) and _IFACE.fullmatch(p) for p in self.peers):
+            raise ValueError(f"DdsConfig.peers must be a tuple of host names or IP addresses, got "
+                             f"{self.peers!r}")
         lease = self.lease_duration_s
         if isinstance(lease, bool) or not isinstance(lease, int | float) or not (
                 math.isfinite(lease) and 0.2 <= lease <= 300.0):
@@ -139,8 +145,12 @@ class DdsConfig:
             interfaces = f'<Interfaces><NetworkInterface {attr}="{iface}"/></Interfaces>'
         lease_ms = round(self.lease_duration_s * 1000)
         spdp_ms = max(50, lease_ms // 4)  # announce a few times per lease, so it never lapses
+        peers = ""
+        if self.peers:  # unicast discovery reaches the well-known ports of participant indices
+            peers = ("<Peers>" + "".join(f'<Peer address="{p}"/>' for p in self.peers)
+                     + "</Peers><ParticipantIndex>auto</ParticipantIndex>")
         return (f'<CycloneDDS><Domain Id="{self.domain_id}"><General>{interfaces}</General>'
-                f"<Discovery><LeaseDuration>{lease_ms}ms</LeaseDuration>"
+                f"<Discovery>{peers}<LeaseDuration>{lease_ms}ms</LeaseDuration>"
                 f"<SPDPInterval>{spdp_ms}ms</SPDPInterval></Discovery></Domain></CycloneDDS>")
 
 

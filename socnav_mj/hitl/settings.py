@@ -1,0 +1,241 @@
+"""The HITL settings: one dataclass per table of `baselines/hitl.toml`, strictly loaded.
+
+Every number the HITL task, the safety layer, the drive-back and the stand-in use comes from here,
+with its source in the TOML. A user's `--settings FILE` holds any subset of the same tables and
+keys; it is laid over the shipped file, and an unknown table, key or a value of the wrong type
+or range raises `HitlSettingsError` naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from socnav_mj._paths import BASELINES_DIR
+
+#: the shipped settings
+DEFAULT_FILE = BASELINES_DIR / "hitl.toml"
+
+
+class HitlSettingsError(ValueError):
+    """A HITL settings file or value that cannot be used."""
+
+
+def _positive(v: float) -> bool:
+    return math.isfinite(v) and v > 0
+
+
+def _nonneg(v: float) -> bool:
+    return math.isfinite(v) and v >= 0
+
+
+@dataclass(frozen=True)
+class AreaSettings:
+    """The allowed floor area and where the scaled scenario sits in it."""
+
+    width: float = 6.0  # m, lateral (task x)
+    length: float = 9.0  # m, along the route (task y)
+    scale: float = 0.75  # scenario positions x scale
+    start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the task's start pose in odom
+
+    _checks = {"width": _positive, "length": _positive, "scale": _positive}
+
+
+@dataclass(frozen=True)
+class RobotSettings:
+    """The physical base as the learner's side commands it."""
+
+    max_speed: float = 0.5  # m/s
+    heading_gain: float = 1.0  # 1/s
+    max_yaw_rate: float = 0.5  # rad/s
+
+    _checks = {"max_speed": _positive, "heading_gain": _nonneg, "max_yaw_rate": _positive}
+
+
+@dataclass(frozen=True)
+class SafetySettings:
+    """When the safety layer stops the base, and how it measures the stop."""
+
+    stale_periods: float = 2.0  # odometry older than this many control periods is a fault
+    check_interval: float = 0.02  # s, link clock
+    stop_speed: float = 0.02  # m/s
+    stop_timeout: float = 3.0  # s, link clock
+    max_command_delay: float = 1.0  # control periods from a tick to its command (overrun)
+
+    _checks = {"stale_periods": _positive, "check_interval": _positive,
+               "stop_speed": _positive, "stop_timeout": _positive,
+               "max_command_delay": _positive}
+
+
+@dataclass(frozen=True)
+class ResetSettings:
+    """The drive-back to the start pose between episodes."""
+
+    period: float = 0.1
+    gain: float = 1.0
+    position_tolerance: float = 0.05
+    yaw_tolerance: float = 0.05
+    speed_tolerance: float = 0.02
+    timeout: float = 60.0
+
+    _checks = {"period": _positive, "gain": _positive, "position_tolerance": _positive,
+               "yaw_tolerance": _positive, "speed_tolerance": _positive, "timeout": _positive}
+
+
+@dataclass(frozen=True)
+class StandinSettings:
+    """The stand-in base (`socnav_mj.hitl.sim.SimulatedBase`)."""
+
+    dynamics: str = "hitl_base"
+    firmware_rate: float = 50.0  # Hz
+    odom_rate: float = 50.0  # Hz
+    latency: float = 0.02  # s
+    jitter: float = 0.005  # s
+    pose_noise: float = 0.005  # m and rad
+    watchdog: float = 0.5  # s
+
+    _checks = {"firmware_rate": _positive, "odom_rate": _positive, "latency": _nonneg,
+               "jitter": _nonneg, "pose_noise": _nonneg, "watchdog": _positive}
+
+
+@dataclass(frozen=True)
+class ExperimentSettings:
+    """The paper's HITL experiment (what `hitl adapt` defaults to)."""
+
+    tasks: tuple[str, ...] = ("Corridor5KeepLeft", "Corridor5KeepRight")
+    methods: tuple[str, ...] = ("dsrl", "policy_decorator")
+    episodes: int = 500
+    window: int = 50
+    update_schedule: str = "episode"
+    time_limit: float | None = None  # s; None: the task's (short episodes for smoke tests)
+
+    _checks = {"episodes": lambda v: v >= 1, "window": lambda v: v >= 1,
+               "update_schedule": lambda v: v in ("step", "episode"),
+               "time_limit": lambda v: v is None or _positive(v)}
+
+
+@dataclass(frozen=True)
+class HitlSettings:
+    """All HITL settings (`load_settings()` reads them from `baselines/hitl.toml`)."""
+
+    area: AreaSettings = field(default_factory=AreaSettings)
+    robot: RobotSettings = field(default_factory=RobotSettings)
+    safety: SafetySettings = field(default_factory=SafetySettings)
+    reset: ResetSettings = field(default_factory=ResetSettings)
+    standin: StandinSettings = field(default_factory=StandinSettings)
+    experiment: ExperimentSettings = field(default_factory=ExperimentSettings)
+    #: method name -> hyperparameter overrides over baselines/<method>.toml
+    methods: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able (recorded in a run folder and compared on resume)."""
+        return json_ready(dataclasses.asdict(self))
+
+
+_TABLES: dict[str, type] = {
+    "area": AreaSettings, "robot": RobotSettings, "safety": SafetySettings,
+    "reset": ResetSettings, "standin": StandinSettings, "experiment": ExperimentSettings,
+}
+
+
+def json_ready(obj: Any) -> Any:
+    """Tuples as lists, recursively (what a JSON round trip gives back)."""
+    if isinstance(obj, dict):
+        return {k: json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_ready(v) for v in obj]
+    return obj
+
+
+def _convert(source: str, where: str, value: Any, default: Any, hint: str) -> Any:
+    """`value` in the type of the field (`default` tells it), or HitlSettingsError."""
+    bad = HitlSettingsError(f"{source}: {where} = {value!r}: expected {hint}")
+    if value is None and "None" in hint:
+        return None
+    if isinstance(default, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise bad
+        item = type(default[0])() if default else ""
+        return tuple(_convert(source, where, v, item, hint) for v in value)
+    if isinstance(default, bool) or isinstance(value, bool):
+        raise bad
+    if isinstance(default, float) or (default is None and "float" in hint):
+        if not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise bad
+        return float(value)
+    if isinstance(default, int):
+        if not isinstance(value, int):
+            raise bad
+        return value
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise bad
+        return value
+    raise bad
+
+
+def _build(source: str, name: str, cls: type, table: Any, base: Any) -> Any:
+    if not isinstance(table, dict):
+        raise HitlSettingsError(f"{source}: [{name}] must be a table")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(table) - set(fields))
+    if unknown:
+        raise HitlSettingsError(
+            f"{source}: unknown key(s) {unknown} in [{name}]; allowed: {sorted(fields)}")
+    values = {}
+    for key, value in table.items():
+        default = getattr(base, key)
+        hint = str(fields[key].type)
+        values[key] = _convert(source, f"[{name}] {key}", value, default, hint)
+        check = cls._checks.get(key)
+        if check is not None and not check(values[key]):
+            raise HitlSettingsError(f"{source}: [{name}] {key} = {value!r} is out of range")
+    if name == "area" and "start_pose" in values and len(values["start_pose"]) != 3:
+        raise HitlSettingsError(f"{source}: [area] start_pose must be [x, y, yaw]")
+    return dataclasses.replace(base, **values)
+
+
+def _apply(settings: HitlSettings, raw: dict[str, Any], source: str) -> HitlSettings:
+    unknown = sorted(set(raw) - set(_TABLES) - {"methods"})
+    if unknown:
+        raise HitlSettingsError(
+            f"{source}: unknown table(s) {unknown}; allowed: {sorted([*_TABLES, 'methods'])}")
+    changes: dict[str, Any] = {}
+    for name, cls in _TABLES.items():
+        if name in raw:
+            changes[name] = _build(source, name, cls, raw[name], getattr(settings, name))
+    if "methods" in raw:
+        methods = raw["methods"]
+        if not isinstance(methods, dict) or not all(isinstance(v, dict) for v in methods.values()):
+            raise HitlSettingsError(f"{source}: [methods.<name>] must be tables of overrides")
+        merged = {k: dict(v) for k, v in settings.methods.items()}
+        for method, table in methods.items():
+            merged.setdefault(method, {}).update(table)
+        changes["methods"] = merged
+    return dataclasses.replace(settings, **changes)
+
+
+def _read(path: Path) -> dict[str, Any]:
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise HitlSettingsError(f"no HITL settings file {path}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise HitlSettingsError(f"{path}: invalid TOML: {exc}") from exc
+
+
+def load_settings(path: str | Path | None = None) -> HitlSettings:
+    """The shipped settings, with the tables of `path` (if given) laid over them."""
+    settings = _apply(HitlSettings(), _read(DEFAULT_FILE), str(DEFAULT_FILE))
+    if path is not None:
+        settings = _apply(settings, _read(Path(path)), str(path))
+    return settings
+
+
+def from_dict(data: dict[str, Any]) -> HitlSettings:
+    """Rebuild settings recorded by `HitlSettings.to_dict` (checked like a file)."""
+    return _apply(HitlSettings(), data, "recorded settings")

@@ -236,3 +236,26 @@ def test_cyclone_configuration():
     DdsLink(DdsConfig(domain_id=domain(5))).close()
     assert os.environ.get("CYCLONEDDS_URI") == before
     assert QOS["status"] == (True, 1, True) and QOS["odom"] == (False, 5, False)
+
+
+def test_without_cyclonedds_the_error_names_the_extra(tmp_path):
+    """The link interface imports without Cyclone DDS; the bridge says what to install."""
+    code = textwrap.dedent("""
+        import sys
+
+        class Block:
+            def find_spec(self, name, path=None, target=None):
+                if name.split(".")[0] == "cyclonedds":
+                    raise ModuleNotFoundError(f"No module named {name!r} (blocked)", name=name)
+
+        sys.meta_path.insert(0, Block())
+        import socnav_mj.hitl
+        from socnav_mj.hitl.link import BaseLink, VelocityCommand
+        assert "cyclonedds" not in sys.modules
+        import socnav_mj.hitl.dds
+        """)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, cwd=tmp_path, check=False)
+    assert proc.returncode != 0
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("ImportError") and "pip install 'socnav_mj[hitl]'" in last, proc.stderr

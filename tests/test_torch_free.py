@@ -78,7 +78,14 @@ def test_learning_stack_is_an_extra():
     assert "torch" not in core and "tensorboard" not in core
     assert any(d.startswith("torch") for d in extras["learn"])
     assert any(d.startswith("tensorboard") for d in extras["learn"])
-    assert "socnav_mj[learn]" in extras["test"] and "socnav_mj[learn]" in extras["bench"]
+
+    def pulls_learn(requirements: list[str]) -> bool:  # "socnav_mj[learn,hitl]" pulls learn too
+        return any(r.startswith("socnav_mj[") and "learn" in r[len("socnav_mj["):r.index("]")].split(",")
+                   for r in requirements)
+
+    assert pulls_learn(extras["test"]) and pulls_learn(extras["bench"])
+    assert all(pulls_learn(extras[name]) for name in ("hitl", "ray"))  # both train policies
+    assert not pulls_learn(["socnav_mj[hitl]"])
 
 
 def test_cli_without_torch_runs_the_benchmark_and_names_the_extra(tmp_path):

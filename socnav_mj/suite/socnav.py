@@ -199,14 +199,15 @@ class SocialNavigation(base.Task):
             mask=specs.BoundedArray((self.num_slots,), np.float32, 0.0, 1.0, name="mask"),
         )
 
+    def generate_scenario(self) -> Scenario:
+        """This episode's layout, drawn from the task's `random` (the HITL task scales it)."""
+        return generate(
+            self.config.scenario["kind"], self.random, self.num_pedestrians, **self._scenario_params
+        )
+
     def initialize_episode(self, physics) -> None:
         cfg = self.config
-        self.scenario = generate(
-            cfg.scenario["kind"],
-            self.random,
-            self.num_pedestrians,
-            **self._scenario_params,
-        )
+        self.scenario = self.generate_scenario()
         sc = self.scenario
         self.robot.reset(physics, sc.robot_start, sc.robot_yaw)
         physics.named.data.mocap_pos["goal"][:2] = sc.robot_goal

@@ -399,8 +399,11 @@ class HitlEnv(gymnasium.Env):
             self._log_fault(fault.event)
             self._write_timing(fault=fault.reason)
             raise
-        except BaseException:
-            self.safety.stop_now()
+        except BaseException as exc:
+            reason = "signal" if self.signals.received is not None else "exception"
+            event = self.safety.stop_now(reason, f"{type(exc).__name__}: {exc} (during the reset)")
+            self._tag(event)
+            self._log_fault(event)
             raise
         self._timing.reset_link = self.link.now() - link0
         self._timing.reset_wall = time.perf_counter() - wall0
@@ -424,10 +427,15 @@ class HitlEnv(gymnasium.Env):
             return self._step(action)
         except HitlFault:
             raise
-        except BaseException:  # any error, KeyboardInterrupt, SystemExit: stop the base first
-            self.safety.stop_now()
+        except BaseException as exc:  # any error, KeyboardInterrupt, SystemExit: stop the base
+            reason = "signal" if self.signals.received is not None else "exception"
+            event = self.safety.stop_now(reason, f"{type(exc).__name__}: {exc}")
+            self._tag(event)
+            self._fault = event
             self._episode_over = True
-            self._close_recorder()
+            self._log_fault(event)
+            self._write_timing(fault=reason)
+            self._close_recorder(fault=reason)
             raise
 
     def _step(self, action):

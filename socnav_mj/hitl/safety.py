@@ -4,15 +4,16 @@
 clock by default, so a fault is acted on well within one 0.25 s period) and names the first of
 the conditions below (the env checks commands and their timing itself):
 
-| reason           | condition                                                              | kind    |
-|------------------|------------------------------------------------------------------------|---------|
-| `signal`         | the process got SIGINT or SIGTERM                                      | fault   |
-| `link_down`      | `link.alive()` is False, a send raised, or the link clock stalled      | fault   |
-| `stale_odometry` | the newest odometry is older than `stale_periods` control periods      | fault   |
-| `bad_command`    | a command (or the action it came from) is NaN/inf or out of range      | fault   |
-| `overrun`        | a command went out more than `max_command_delay` periods after its tick | fault  |
-| `reset_failed`   | the drive-back did not reach the start pose in time                    | fault   |
-| `left_area`      | the robot's disc is no longer inside the allowed area                  | outcome |
+| reason           | condition                                                               | kind    |
+|------------------|-------------------------------------------------------------------------|---------|
+| `signal`         | the process got SIGINT or SIGTERM                                       | fault   |
+| `link_down`      | `link.alive()` is False, a send raised, or the link clock stalled       | fault   |
+| `stale_odometry` | the newest odometry is older than `stale_periods` control periods       | fault   |
+| `bad_command`    | a command (or the action it came from) is NaN/inf or out of range       | fault   |
+| `overrun`        | a command went out more than `max_command_delay` periods after its tick | fault   |
+| `reset_failed`   | the drive-back did not reach the start pose in time                     | fault   |
+| `exception`      | an error, SystemExit or KeyboardInterrupt left a step (zero is sent)    | fault   |
+| `left_area`      | the robot's disc is no longer inside the allowed area                   | outcome |
 
 `stop(reason)` commands zero velocity at once, keeps commanding it, and waits (bounded) for an
 odometry sample that shows the robot at rest; the `StopEvent` records the reason, the link times
@@ -42,7 +43,8 @@ from typing import Any
 from socnav_mj.hitl.area import Area, TaskFrame
 from socnav_mj.hitl.link import BaseLink, LinkError, Odometry, VelocityCommand
 
-FAULTS = ("signal", "link_down", "stale_odometry", "bad_command", "overrun", "reset_failed")
+FAULTS = ("signal", "link_down", "stale_odometry", "bad_command", "overrun", "reset_failed",
+          "exception")
 OUTCOMES = ("left_area",)
 #: slack on the speed limits before a command counts as out of range (float round-off)
 _RANGE_SLACK = 1e-6
@@ -127,6 +129,15 @@ class SignalLatch:
         elif previous == signal.SIG_DFL:
             raise SystemExit(128 + signum)
 
+    def uninstall(self) -> None:
+        """Give the signals back to the handlers found at `install` (where still ours)."""
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for sig, previous in self._previous.items():
+            if signal.getsignal(sig) == self._handle:
+                signal.signal(sig, previous)
+        self._previous.clear()
+
     def clear(self) -> None:
         """Forget a received signal (an operator's explicit go-ahead; a new process starts clear)."""
         self.received = None
@@ -198,12 +209,14 @@ class SafetyMonitor:
         if not self.link.alive():
             return "link_down", "the link reports the base gone"
         odom = self.link.latest()
+        # right after arming, fresh odometry gets the same time to arrive as a stale limit
+        grace = now - self._armed_at <= self.stale_after
         if odom is None:
-            if now - self._armed_at > self.stale_after:
+            if not grace:
                 return "stale_odometry", f"no odometry within {now - self._armed_at:.2f} s"
             return None
         age = now - odom.stamp
-        if age > self.stale_after:
+        if age > self.stale_after and not grace:
             return "stale_odometry", (f"newest odometry is {age:.3f} s old (limit "
                                       f"{self.stale_after:.3f} s = {self.stale_after / self.control_dt:g} "
                                       "control periods)")
@@ -256,14 +269,23 @@ class SafetyMonitor:
                 break
         return event
 
-    def stop_now(self) -> None:
-        """Best-effort zero command without waiting (exceptions, close): never raises."""
+    def stop_now(self, reason: str | None = None, detail: str = "") -> StopEvent | None:
+        """Zero command at once, without waiting (an exception on its way out, close); never
+        raises. With a `reason` the stop is recorded (and returned)."""
         self.latched = True
+        t_command = None
         try:
+            t_detect = self.link.now()
             if self.link.alive():
                 self.link.send(VelocityCommand.stop())
+                t_command = self.link.now()
         except Exception:  # noqa: BLE001 - a stop on the way out must not mask the cause
-            pass
+            t_detect = math.nan
+        if reason is None:
+            return None
+        event = StopEvent(reason, detail, t_detect, t_command)
+        self.events.append(event)
+        return event
 
     def _at_rest(self, odom: Odometry) -> bool:
         return math.hypot(odom.vx, odom.vy) < self.stop_speed and abs(odom.wz) < 5 * self.stop_speed

@@ -287,7 +287,7 @@ class InProcessLink(BaseLink):
         self._killed = False
         self.markers: list[Cylinder] = []
         self.statuses: collections.deque[Status] = collections.deque(maxlen=256)
-        self.sent: collections.deque[tuple[float, VelocityCommand]] = collections.deque(maxlen=64)
+        self.sent: collections.deque[tuple[float, VelocityCommand]] = collections.deque(maxlen=4096)
 
     def now(self) -> float:
         return self.base.time

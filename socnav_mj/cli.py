@@ -159,7 +159,7 @@ def cmd_render(args) -> int:
     return 0
 
 
-#: modules that register pipeline subcommands (collect, distill, build-base, adapt, compare)
+#: modules that register pipeline subcommands (collect, distill, build-base, adapt, compare, hitl)
 PIPELINE_COMMANDS: list[str] = [
     "socnav_mj.pipeline.pretrain",
     "socnav_mj.pipeline.collect",
@@ -167,6 +167,7 @@ PIPELINE_COMMANDS: list[str] = [
     "socnav_mj.pipeline.build_base",
     "socnav_mj.pipeline.adapt",
     "socnav_mj.pipeline.compare",
+    "socnav_mj.hitl.cli",
 ]
 
 

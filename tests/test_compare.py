@@ -46,14 +46,16 @@ def test_grid_runs_resumes_and_then_skips(tmp_path: Path, capsys: pytest.Capture
     seed1 = out / "dsrl" / TASK / "seed_1"
     # seed 1 was interrupted: checkpoint after episode 2, a third row logged after it
     settings = AdaptSettings(task=TASK, method="dsrl", base=str(base), robot="holonomic", episodes=4,
-                             overrides=dict(TINY), checkpoint_every=2, traj_window=2)
+                             overrides=dict(TINY), checkpoint_every=2, traj_window=2,
+                             dynamics="nominal", update_schedule="episode")
     with pytest.raises(adapt_mod._SimulatedCrash):
         adapt_seed(settings, 1, seed1, progress=False, crash_after=3)
     assert n_rows(seed1 / "episodes.csv") == 3
     assert cmp.run_state(seed1, 4) == "resume"
     argv = ["compare", "--methods", "dsrl", "--tasks", TASK, "--seeds", "0", "1", "--episodes", "4",
             "--window", "2", "--robot", "holonomic", "--base", str(base), "--out", str(out),
-            "--jobs", "2", "--no-progress", "--json", *SETS]
+            "--jobs", "2", "--no-progress", "--json", "--dynamics", "nominal",
+            "--update-schedule", "episode", *SETS]
     assert cli_main(argv) == 0
     result = json.loads(capsys.readouterr().out)
     assert sorted(e["run"] for e in result["finished"]) == [f"dsrl/{TASK}/seed_0", f"dsrl/{TASK}/seed_1"]
@@ -62,6 +64,8 @@ def test_grid_runs_resumes_and_then_skips(tmp_path: Path, capsys: pytest.Capture
     assert "--resume" not in (out / "dsrl" / TASK / "seed_0.log").read_text().splitlines()[0]
     config = json.loads((out / "dsrl" / TASK / "seed_0" / "config.json").read_text())
     assert config["method_config"]["hidden"] == [16, 16]  # the method-qualified --set reached adapt
+    assert config["settings"]["dynamics"] == "nominal"  # and so did --dynamics, --update-schedule
+    assert config["method_config"]["update_schedule"] == "episode"
     with open(seed1 / "episodes.csv", newline="") as f:  # the row after the checkpoint was redone once
         assert [r["episode"] for r in csv.DictReader(f)] == ["0", "1", "2", "3"]
     for name in ("per_eval_sim.png", "per_eval_sim.pdf", "summary.md", "summary.json",
@@ -69,6 +73,9 @@ def test_grid_runs_resumes_and_then_skips(tmp_path: Path, capsys: pytest.Capture
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     summary = json.loads((out / "summary.json").read_text())["summary"]["dsrl"][TASK]
     assert summary["n_seeds"] == 2 and summary["windows"] == 2 and summary["final_episodes"] == [2, 3]
+    assert summary["settings"]["dynamics"] == "nominal"  # what the runs recorded, in summary.json
+    assert summary["settings"]["update_schedule"] == "episode"
+    assert summary["settings"]["robot"] == "holonomic" and summary["settings"]["base"] == str(base)
     order = json.loads((out / "orderings.json").read_text())["orderings"][TASK]
     assert order["b"]["verdict"] == cmp.NOT_MEASURABLE and order["c"]["verdict"] == cmp.NOT_MEASURABLE
 
@@ -116,6 +123,48 @@ def test_orphan_is_reported_not_touched(tmp_path: Path) -> None:
     assert report["finished"] == report["failed"] == []
     assert sorted(p.name for p in seed_dir.iterdir()) == ["episodes.csv"]
     assert not (tmp_path / "dsrl" / TASK / "seed_0.log").exists()
+
+
+def test_each_run_command_carries_the_grid_settings() -> None:
+    """--dynamics, --update-schedule, --device and a method's preset go into its runs' adapt
+    command, and nothing is added when they are not given."""
+    grid = cmp.Grid(["dsrl", "residual"], [TASK], [0], Path("g"), episodes=2, robot="holonomic",
+                    dynamics="heavy_payload", update_schedule="episode", device="cpu",
+                    presets=cmp.parse_presets(["dsrl=paper_box"], ["dsrl", "residual"]))
+    dsrl, residual = (grid.command(r, resume=False) for r in grid.runs())
+
+    def flag(cmd: list[str], name: str) -> str | None:
+        return cmd[cmd.index(name) + 1] if name in cmd else None
+
+    assert flag(dsrl, "--preset") == "paper_box" and flag(residual, "--preset") is None
+    for cmd in (dsrl, residual):
+        assert flag(cmd, "--dynamics") == "heavy_payload" and flag(cmd, "--update-schedule") == "episode"
+        assert flag(cmd, "--device") == "cpu" and flag(cmd, "--robot") == "holonomic"
+    plain = cmp.Grid(["dsrl"], [TASK], [0], Path("g"), episodes=2)
+    cmd = plain.command(plain.runs()[0], resume=True)
+    assert cmd[-1] == "--resume"
+    assert not {"--dynamics", "--update-schedule", "--device", "--preset", "--base"} & set(cmd)
+
+
+def test_presets_apply_to_every_method_or_to_one() -> None:
+    assert cmp.parse_presets(["paper_box"], ["dsrl", "dppo"]) == {"dsrl": "paper_box",
+                                                                  "dppo": "paper_box"}
+    assert cmp.parse_presets(["dsrl=paper_box"], ["dsrl", "dppo"]) == {"dsrl": "paper_box"}
+    assert cmp.parse_presets([], ["dsrl"]) == {}
+    for items, words in ((["ppo=x"], ["ppo", "--methods"]), (["dsrl="], ["METHOD=NAME"]),
+                         (["dsrl=a", "dsrl=b"], ["two presets", "'a'", "'b'"])):
+        with pytest.raises(cmp.CompareError) as e:
+            cmp.parse_presets(items, ["dsrl", "dppo"])
+        assert all(w in str(e.value) for w in words), e.value
+
+
+def test_a_command_adapt_refuses_is_caught_before_any_run() -> None:
+    """The first run's command goes through adapt's own parser (here a value validate never saw)."""
+    grid = cmp.Grid(["dsrl"], [TASK], [0], Path("g"), episodes=2, update_schedule="sometimes")
+    with pytest.raises(cmp.CompareError, match="adapt refuses.*--update-schedule.*sometimes"):
+        cmp.check_command(grid)
+    cmp.check_command(cmp.Grid(["dsrl"], [TASK], [0], Path("g"), episodes=2,
+                               update_schedule="episode", presets={"dsrl": "paper_box"}))
 
 
 def test_run_state_needs_a_checkpoint_newer_than_the_log(tmp_path: Path) -> None:
@@ -241,6 +290,12 @@ def test_bad_method_is_refused_before_anything_is_written(tmp_path: Path,
     (["--tasks", TASK, "--set", "noise_bound=3.0"], ["METHOD.KEY=VALUE"]),
     (["--tasks", TASK, "--set", "dppo.clip=0.2"], ["dppo", "--methods"]),
     (["--tasks", TASK, "--set", "dsrl.no_such_key=1"], ["no_such_key"]),
+    (["--tasks", TASK, "--preset", "no_such_preset"], ["dsrl", "no_such_preset", "paper_box"]),
+    (["--tasks", TASK, "--update-schedule", "sometimes"], ["update_schedule", "step", "episode"]),
+    (["--tasks", TASK, "--dynamics", "no_such_profile"], ["no_such_profile"]),
+    (["--tasks", TASK, "--max-retries", "2"], ["--max-retries", "--backend ray"]),
+    (["--tasks", TASK, "--address", "auto", "--ray-gpus-per-run", "1"],
+     ["--address", "--ray-gpus-per-run", "--backend ray"]),
 ])
 def test_bad_task_or_override_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                          bad: list[str], words: list[str]) -> None:

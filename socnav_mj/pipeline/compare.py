@@ -2,20 +2,41 @@
 
     socnav-mj compare --methods dsrl residual policy_decorator dppo \\
         --tasks Circle15 Corridor5Area Corridor5KeepLeft Corridor5KeepRight --seeds 0 1 2 \\
-        --episodes 5000 --out runs/compare [--window 100] [--robot mecanum] [--base PATH] [--jobs J] \\
-        [--analyse-only] [--set method.key=value ...]
+        --episodes 5000 --out runs/compare [--window 100] [--robot mecanum] [--dynamics NAME] \\
+        [--base PATH] [--preset [METHOD=]NAME] [--update-schedule step|episode] [--device DEV] \\
+        [--set method.key=value ...] [--jobs J] [--analyse-only] \\
+        [--backend local|ray [--address ADDR] [--ray-cpus-per-run N] [--ray-gpus-per-run G] \\
+         [--max-retries R]]
 
 Why it looks like this:
 - One run is one `socnav-mj adapt --seeds s` process into `<out>/<method>/<task>/seed_<s>/` (its log in
   `seed_<s>.log` next to it). A separate process per run keeps a crash, an out-of-memory kill or a
   stuck run local: the others go on, the failure is reported and the command exits non-zero at the end.
   Seeds of one method x task share an adapt `--out`, which adapt allows (it locks each seed folder).
-- Every name (methods, tasks, robot, `--set` keys) is checked before the first process starts, so a
-  typo costs nothing and leaves `--out` untouched.
+- Every name (methods, tasks, robot, dynamics, presets, `--set` keys) is checked before the first
+  process starts, and the runs' adapt command is parsed by adapt's own parser, so a typo costs nothing
+  and leaves `--out` untouched. `--robot`, `--dynamics`, `--base`, `--update-schedule`, `--device`
+  and the presets go into every run's adapt command; what each run recorded (its config.json
+  settings) is repeated in `summary.json`.
 - A rerun continues the grid: a finished run is skipped, a run with a checkpoint gets `--resume`
   (adapt continues it exactly), a run with data but no checkpoint is reported and left as it is (a
   fresh start would be refused by adapt, and deleting it is the user's call), a missing one starts.
   "Finished": at least `--episodes` rows in episodes.csv and a checkpoint written after the last row.
+  The choice between start and `--resume` is made from the folder when the process starts
+  (`start_run`), by both backends.
+- Backends. `local` (default): `--jobs` processes at a time on this machine. `ray`: every run is a
+  Ray task (`ray.remote`, `pip install 'socnav_mj[ray]'`) on a local Ray (`--jobs` CPUs) or on the
+  cluster at `--address`; each task reserves `--ray-cpus-per-run` CPUs and `--ray-gpus-per-run` GPUs
+  (default 1 with `--device cuda...`), runs the same adapt process as the local backend on its node,
+  and is retried up to `--max-retries` times when its worker dies or its run is killed by a signal
+  (a preempted node, the out-of-memory killer): the retry resumes from the last checkpoint, or
+  starts again when the killed attempt had written no checkpoint yet. The runs land in the same
+  folders, so the analysis is the same. On a cluster, `--out` must be on a filesystem that every node
+  mounts at the same path (checked: each task reads a marker the driver wrote there), relative paths
+  (`--out`, `--base`) resolve against the driver's working directory, which must exist on every node
+  at the same path, and socnav_mj (the same version, with its learning extra) must be installed in
+  the Python environment of every node: the workers run `python -m socnav_mj.pipeline.adapt` with
+  their own interpreter; no code or data is shipped through Ray's runtime_env.
 - The comparison itself is socnav_mj.eval.protocol's (paired differences from the unsteered base, window
   means, mean +- std over seeds), on finished runs only: Fig. per_eval_sim, `summary.{md,json}` and
   `orderings.{md,json}`, a check of the orderings the paper reads off that figure (Sec. V-C 1). Each
@@ -25,20 +46,30 @@ Why it looks like this:
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
+import errno
+import fcntl
+import io
 import json
+import logging
 import math
 import os
+import shlex
+import shutil
+import signal
+import socket
 import subprocess
 import sys
 import time
+import uuid
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from socnav_mj.algos.hparams import parse_set
-from socnav_mj.argtypes import Distinct, nonneg_int, positive_int
-from socnav_mj.pipeline.common import atomic_write_json
+from socnav_mj.argtypes import Distinct, float_in, nonneg_int, positive_float, positive_int
 
 #: the paper's comparison methods by their registry names (Sec. V-A)
 DSRL, RESIDUAL, DECORATOR, DPPO = "dsrl", "residual", "policy_decorator", "dppo"
@@ -132,6 +163,27 @@ def parse_method_sets(items: Sequence[str], methods: Sequence[str]) -> dict[str,
     return out
 
 
+def parse_presets(items: Sequence[str], methods: Sequence[str]) -> dict[str, str]:
+    """`--preset NAME` (every method) and `--preset METHOD=NAME` (one) -> {method: preset name}.
+
+    Presets are tables of each method's own baselines/<method>.toml, so a grid of several methods
+    usually names the method; a method given two different presets is refused.
+    """
+    out: dict[str, str] = {}
+    for item in items:
+        method, sep, name = (s.strip() for s in item.rpartition("="))
+        if not name or (sep and not method):
+            raise CompareError(f"--preset {item!r}: expected NAME or METHOD=NAME, e.g. dsrl=paper_box")
+        for m in [method] if sep else list(methods):
+            if m not in methods:
+                raise CompareError(f"--preset {item!r}: method {m!r} is not in --methods "
+                                   f"{list(methods)}")
+            if out.get(m, name) != name:
+                raise CompareError(f"--preset gives {m} two presets ({out[m]!r} and {name!r})")
+            out[m] = name
+    return out
+
+
 @dataclass
 class Grid:
     """The validated request: what to run and how each run's adapt command looks."""
@@ -146,30 +198,42 @@ class Grid:
     base: str | None = None
     overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
     raw_sets: dict[str, list[str]] = field(default_factory=dict)  # method -> its `key=value` strings
+    dynamics: str | None = None
+    update_schedule: str | None = None
+    presets: dict[str, str] = field(default_factory=dict)  # method -> preset name
+    device: str | None = None  # forwarded to adapt only when given
+    cwd: Path | None = None  # where the runs' relative paths resolve (None: this process's cwd)
 
     def runs(self) -> list[Run]:
         # seeds outermost: a grid cut short still has every method x task at the same seeds
         return [Run(m, t, s, self.out) for s in self.seeds for t in self.tasks for m in self.methods]
 
     def command(self, run: Run, resume: bool) -> list[str]:
-        """The `socnav-mj adapt` process of one run (one seed, this grid's settings)."""
+        """The `socnav-mj adapt` process of one run (one seed, this grid's settings), with the
+        interpreter of the process that calls it (on a Ray worker: that node's)."""
         assert self.episodes is not None
         cmd = [sys.executable, "-m", "socnav_mj.pipeline.adapt", "--task", run.task,
                "--method", run.method, "--robot", self.robot, "--episodes", str(self.episodes),
                "--seeds", str(run.seed), "--out", str(run.task_dir), "--window", str(self.window),
                "--traj-window", str(min(self.window, self.episodes)), "--no-progress", "--json"]
-        cmd += ["--base", self.base] if self.base is not None else []
+        for flag, value in (("--base", self.base), ("--dynamics", self.dynamics),
+                            ("--update-schedule", self.update_schedule),
+                            ("--preset", self.presets.get(run.method)), ("--device", self.device)):
+            cmd += [flag, value] if value is not None else []
         cmd += [x for kv in self.raw_sets.get(run.method, []) for x in ("--set", kv)]
         return cmd + ["--resume"] * resume
 
 
 def validate(methods: Sequence[str], tasks: Sequence[str], robot: str, base: str | None,
-             sets: Sequence[str], check_configs: bool = True) -> dict[str, dict[str, Any]]:
+             sets: Sequence[str], check_configs: bool = True, *,
+             presets: Mapping[str, str] | None = None, dynamics: str | None = None,
+             update_schedule: str | None = None) -> dict[str, dict[str, Any]]:
     """Check every name before anything runs; returns the per-method overrides.
 
     Methods: the registry's adaptation methods; tasks: the task folders' names (exact spelling: they
-    name the run folders); robot: by building each task's env once; `--set`: through each method's
-    own config check (what adapt does first), so a bad key fails here, not in worker 7 of 12.
+    name the run folders); robot and dynamics: by building each task's env once; presets,
+    `--update-schedule` and `--set`: through each method's own config check (what adapt does first),
+    so a bad key fails here, not in worker 7 of 12.
     """
     from socnav_mj.algos.registry import method_names
     from socnav_mj.suite.config import task_files
@@ -196,21 +260,207 @@ def validate(methods: Sequence[str], tasks: Sequence[str], robot: str, base: str
         return overrides
     from socnav_mj.pipeline.adapt import AdaptSettings, _make_env
 
+    presets = presets or {}
     for m in methods:
         try:
-            AdaptSettings(task=tasks[0], method=m, robot=robot, overrides=overrides[m]).method_config()
+            AdaptSettings(task=tasks[0], method=m, robot=robot, update_schedule=update_schedule,
+                          overrides=overrides[m], preset=presets.get(m)).method_config()
         except ValueError as e:
             raise CompareError(f"method {m}: {e}") from e
     for t in tasks:
-        _make_env(AdaptSettings(task=t, robot=robot)).close()
+        _make_env(AdaptSettings(task=t, robot=robot, dynamics=dynamics)).close()
     if base is not None and not Path(base).is_file():
         raise CompareError(f"--base {base} does not exist")
     return overrides
 
 
+def check_command(grid: Grid) -> None:
+    """Parse the first run's adapt command with adapt's own parser, so that a flag or value adapt
+    refuses (an unknown `--device`, say) fails once, here, instead of in every run."""
+    from socnav_mj.pipeline import adapt as adapt_mod
+
+    parser = argparse.ArgumentParser(prog="socnav-mj", exit_on_error=False)
+    adapt_mod.register(parser.add_subparsers(dest="command"))
+    argv = ["adapt", *grid.command(grid.runs()[0], resume=False)[3:]]
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):
+            parser.parse_args(argv)
+    except (SystemExit, argparse.ArgumentError) as e:
+        lines = err.getvalue().strip().splitlines()
+        raise CompareError(f"adapt refuses the runs' command: {lines[-1] if lines else e}") from None
+
+
 # ---------------------------------------------------------------------------------------------------------
-# running
+# running: one run, the same for both backends
 # ---------------------------------------------------------------------------------------------------------
+LOCK_WAIT_S = 600.0  # a retry waits this long for a killed attempt's adapt to checkpoint and exit
+STOP_WAIT_S = 120.0  # an interrupted run gets this long to finish its episode and checkpoint
+#: exits that mean "killed from outside" (preemption, out-of-memory killer, a lost worker), not a
+#: bug of the run: adapt exits 128 + signal after checkpointing on SIGTERM/SIGINT
+KILL_SIGNALS = frozenset({signal.SIGKILL, signal.SIGTERM, signal.SIGINT, signal.SIGHUP})
+ORPHAN_WHY = ("holds data but no checkpoint.pt (killed before its first checkpoint); left untouched: "
+              "delete the folder to start this run again")
+
+
+class OrphanRun(CompareError):
+    """A run folder with data but no checkpoint: neither a start nor a resume is possible."""
+
+
+@dataclass
+class Started:
+    """A run's adapt process and its open log."""
+
+    run: Run
+    proc: subprocess.Popen
+    log: IO[str]
+    resume: bool
+    t0: float = field(default_factory=time.monotonic)
+
+
+def was_killed(rc: int | None) -> bool:
+    """Did a process end by one of KILL_SIGNALS (rc -N from Popen, or 128 + N from a shell/adapt)?"""
+    return rc is not None and rc != 0 and (-rc in KILL_SIGNALS or rc - 128 in KILL_SIGNALS)
+
+
+def attempts(run: Run, token: str) -> int:
+    """How many attempts of grid `token` started `run` (the `# pid` lines of its log)."""
+    try:
+        return run.log_path.read_text(errors="replace").count(f", attempt of grid {token}\n")
+    except OSError:
+        return 0
+
+
+def discard_orphan(seed_dir: Path) -> list[str]:
+    """Remove the run data of `seed_dir` under its lock (refused at once while a process holds it)."""
+    from socnav_mj.pipeline.adapt import SEED_DATA
+    from socnav_mj.pipeline.run_folder import RunFolder
+
+    with RunFolder(seed_dir, data_names=SEED_DATA) as folder:
+        names = folder.existing_data()
+        for name in names:
+            path = seed_dir / name
+            shutil.rmtree(path) if path.is_dir() else path.unlink()
+    return names
+
+
+def start_run(grid: Grid, run: Run, *, attempt_of: str | None = None,
+              restart_own_orphan: bool = False, prefix: Sequence[str] = ()) -> Started | None:
+    """Start `run`'s adapt process; None when the run is already finished.
+
+    Start or `--resume` is decided now, from the folder (`run_state`), so a retry after a kill
+    resumes from the checkpoint the killed attempt left. A folder with data but no checkpoint raises
+    OrphanRun, unless `restart_own_orphan` and an earlier attempt of grid `attempt_of` started this
+    run (its `# pid` line is in the log): then that attempt's data are deleted and the run starts again.
+    `prefix` goes before the command (the Ray backend's die-with-parent wrapper).
+    """
+    state = run_state(run.seed_dir, grid.episodes)
+    if state == "finished":
+        return None
+    if state == "orphan":
+        if not (restart_own_orphan and attempt_of is not None and attempts(run, attempt_of) > 0):
+            raise OrphanRun(ORPHAN_WHY)
+        discard_orphan(run.seed_dir)
+        state = "missing"
+    resume = state == "resume"
+    cmd = grid.command(run, resume)
+    run.task_dir.mkdir(parents=True, exist_ok=True)
+    log = open(run.log_path, "a")  # noqa: SIM115 - closed by stop_run when the process has ended
+    try:
+        log.write(f"$ {shlex.join(cmd)}\n")
+        log.flush()
+        proc = subprocess.Popen([*prefix, *cmd], stdout=log, stderr=subprocess.STDOUT, cwd=grid.cwd,
+                                env=dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1"))
+        log.write(f"# pid {proc.pid} on {socket.gethostname()} at {time.strftime('%Y-%m-%d %H:%M:%S')}"
+                  + (f", attempt of grid {attempt_of}" if attempt_of else "") + "\n")
+        log.flush()
+    except BaseException:
+        log.close()
+        raise
+    return Started(run, proc, log, resume)
+
+
+def stop_run(started: Started, timeout_s: float = STOP_WAIT_S) -> None:
+    """End a run's process: SIGTERM (adapt finishes the episode and checkpoints), SIGKILL after
+    `timeout_s`; then close its log. A process that has exited is only reaped."""
+    proc = started.proc
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=timeout_s)
+    started.log.close()
+
+
+def end_entry(grid: Grid, started: Started) -> tuple[str, dict[str, Any]]:
+    """("finished" | "failed", report entry) of an exited run: finished needs exit 0 and a finished
+    folder (an adapt that stopped on a signal exits non-zero)."""
+    run, rc = started.run, started.proc.returncode
+    entry = {"run": run.label, "rc": rc, "wall_s": round(time.monotonic() - started.t0, 1),
+             "resumed": started.resume}
+    if rc == 0 and run_state(run.seed_dir, grid.episodes) == "finished":
+        return "finished", entry
+    return "failed", entry | {"log": str(run.log_path), "tail": _tail(run.log_path)}
+
+
+def plan(grid: Grid) -> tuple[dict[str, list[dict[str, Any]]], list[tuple[Run, str]]]:
+    """The report so far (finished runs skipped, orphans listed) and the runs to do with their state
+    (`resume` or `missing`)."""
+    assert grid.episodes is not None
+    report: dict[str, list[dict[str, Any]]] = {"skipped": [], "orphans": [], "finished": [],
+                                               "failed": []}
+    todo: list[tuple[Run, str]] = []
+    for run in grid.runs():
+        state = run_state(run.seed_dir, grid.episodes)
+        if state == "finished":
+            report["skipped"].append({"run": run.label})
+        elif state == "orphan":
+            report["orphans"].append({"run": run.label, "path": str(run.seed_dir), "why": ORPHAN_WHY})
+        else:
+            todo.append((run, state))
+    return report, todo
+
+
+def _tail(path: Path, n: int = 5) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-n:])
+    except OSError:
+        return ""
+
+
+class _Bar:
+    """The grid's progress bar: runs done of the runs to do, episodes logged of the episodes due."""
+
+    def __init__(self, runs: Sequence[Run], episodes: int, enabled: bool) -> None:
+        self.runs, self.episodes = list(runs), episodes
+        self.pbar = _progress(len(self.runs), episodes * len(self.runs), enabled and bool(self.runs))
+        self.shown = self._rows()
+        self.last: tuple[Any, ...] | None = None
+        if self.pbar is not None:
+            self.pbar.update(self.shown)
+
+    def _rows(self) -> int:
+        return sum(min(episode_rows(r.seed_dir), self.episodes) for r in self.runs)
+
+    def update(self, done: int, **postfix: int) -> None:
+        if self.pbar is None:
+            return
+        now = self._rows()  # a resume truncates rows logged after its checkpoint: never go back
+        self.pbar.update(max(now - self.shown, 0))
+        self.shown = max(now, self.shown)
+        status = (done, *postfix.items())
+        if status != self.last:  # redraw on news only (runs are minutes long)
+            self.pbar.set_description(f"compare {done}/{len(self.runs)} runs", refresh=False)
+            self.pbar.set_postfix(**postfix)
+            self.last = status
+
+    def close(self) -> None:
+        if self.pbar is not None:
+            self.pbar.close()
+
+
 def _progress(total_runs: int, total_episodes: int, enabled: bool) -> Any:
     if not enabled:
         return None
@@ -222,87 +472,258 @@ def _progress(total_runs: int, total_episodes: int, enabled: bool) -> Any:
                 dynamic_ncols=True)
 
 
-def run_grid(grid: Grid, jobs: int = 1, progress: bool = True,
-             poll_s: float = 0.5) -> dict[str, list[dict[str, Any]]]:
-    """Run every missing or unfinished run of `grid`, at most `jobs` processes at a time.
+@dataclass(frozen=True)
+class RayOptions:
+    """How the Ray backend connects and what each run's task reserves."""
+
+    address: str | None = None  # None: start a local Ray
+    num_cpus: float | None = None  # the local Ray's CPUs (--jobs x cpus_per_run)
+    cpus_per_run: float = 1.0
+    gpus_per_run: float = 0.0
+    max_retries: int = 3
+
+
+def run_grid(grid: Grid, jobs: int = 1, progress: bool = True, poll_s: float = 0.5,
+             backend: str = "local", ray: RayOptions | None = None) -> dict[str, list[dict[str, Any]]]:
+    """Run every missing or unfinished run of `grid`: `local`, at most `jobs` processes at a time;
+    `ray`, one Ray task per run (`RayOptions`).
 
     Returns {"skipped", "orphans", "finished", "failed"}: lists of {"run", ...}. A failed run does not
     stop the others.
     """
+    if backend not in BACKENDS:
+        raise CompareError(f"unknown backend {backend!r}; one of {list(BACKENDS)}")
+    report, todo = plan(grid)
+    if not todo:
+        return report
     assert grid.episodes is not None
-    todo: list[tuple[Run, bool]] = []
-    report: dict[str, list[dict[str, Any]]] = {"skipped": [], "orphans": [], "finished": [],
-                                               "failed": []}
-    for run in grid.runs():
-        state = run_state(run.seed_dir, grid.episodes)
-        if state == "finished":
-            report["skipped"].append({"run": run.label})
-        elif state == "orphan":
-            report["orphans"].append({
-                "run": run.label, "path": str(run.seed_dir),
-                "why": "holds data but no checkpoint.pt (killed before its first checkpoint); left "
-                       "untouched: delete the folder to start this run again"})
-        else:
-            todo.append((run, state == "resume"))
-    every = [r for r, _ in todo]
-    total_eps = grid.episodes * len(every)
-    start_rows = {r: min(episode_rows(r.seed_dir), grid.episodes) for r in every}
-    pbar = _progress(len(every), total_eps, progress and bool(every))
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    running: dict[Run, tuple[subprocess.Popen, Any, float]] = {}
-    shown, done_runs = sum(start_rows.values()), 0
-    last_status: tuple[int, int, int] | None = None
-    if pbar is not None:
-        pbar.update(shown)
-    queue = list(todo)
+    bar = _Bar([r for r, _ in todo], grid.episodes, progress)
     try:
-        while queue or running:
-            while queue and len(running) < jobs:
-                run, resume = queue.pop(0)
-                run.task_dir.mkdir(parents=True, exist_ok=True)
-                log = open(run.log_path, "a")  # noqa: SIM115 - closed when the process ends
-                log.write(f"$ {' '.join(grid.command(run, resume))}\n")
-                log.flush()
-                proc = subprocess.Popen(grid.command(run, resume), stdout=log,
-                                        stderr=subprocess.STDOUT, env=env)
-                running[run] = (proc, log, time.monotonic())
-            time.sleep(poll_s)
-            for run in [r for r, (p, _, _) in running.items() if p.poll() is not None]:
-                proc, log, t0 = running.pop(run)
-                log.close()
-                entry = {"run": run.label, "rc": proc.returncode,
-                         "wall_s": round(time.monotonic() - t0, 1)}
-                if proc.returncode == 0 and run_state(run.seed_dir, grid.episodes) == "finished":
-                    report["finished"].append(entry)
-                else:
-                    report["failed"].append(entry | {"log": str(run.log_path),
-                                                     "tail": _tail(run.log_path)})
-                done_runs += 1
-            if pbar is not None:
-                now = sum(min(episode_rows(r.seed_dir), grid.episodes) for r in every)
-                pbar.update(max(now - shown, 0))
-                shown = max(now, shown)
-                status = (done_runs, len(running), len(report["failed"]))
-                if status != last_status:  # redraw on news only (runs are minutes long)
-                    pbar.set_description(f"compare {done_runs}/{len(every)} runs", refresh=False)
-                    pbar.set_postfix(running=len(running), failed=len(report["failed"]))
-                    last_status = status
+        if backend == "ray":
+            _run_ray(grid, todo, report, ray or RayOptions(), bar, poll_s)
+        else:
+            _run_local(grid, [r for r, _ in todo], report, jobs, bar, poll_s)
     finally:
-        for proc, _log, _ in running.values():  # interrupted: stop our workers (they checkpoint)
-            proc.terminate()
-        for proc, log, _ in running.values():
-            proc.wait()
-            log.close()
-        if pbar is not None:
-            pbar.close()
+        bar.close()
     return report
 
 
-def _tail(path: Path, n: int = 5) -> str:
+def _run_local(grid: Grid, todo: list[Run], report: dict[str, list[dict[str, Any]]], jobs: int,
+               bar: _Bar, poll_s: float) -> None:
+    queue, done = list(todo), 0
+    running: dict[Run, Started] = {}
     try:
-        return "\n".join(path.read_text(errors="replace").splitlines()[-n:])
+        while queue or running:
+            while queue and len(running) < jobs:
+                run = queue.pop(0)
+                try:
+                    started = start_run(grid, run)
+                except OrphanRun as e:  # became one since the plan (another process)
+                    report["orphans"].append({"run": run.label, "path": str(run.seed_dir),
+                                              "why": str(e)})
+                    done += 1
+                    continue
+                if started is None:  # finished since the plan
+                    report["skipped"].append({"run": run.label})
+                    done += 1
+                    continue
+                running[run] = started
+            time.sleep(poll_s)
+            for run in [r for r, s in running.items() if s.proc.poll() is not None]:
+                started = running.pop(run)
+                stop_run(started)
+                status, entry = end_entry(grid, started)
+                report[status].append(entry)
+                done += 1
+            bar.update(done, running=len(running), failed=len(report["failed"]))
+    finally:
+        for started in running.values():  # interrupted: stop our workers (they checkpoint)
+            started.proc.terminate()
+        for started in running.values():
+            stop_run(started)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# running: the Ray backend
+# ---------------------------------------------------------------------------------------------------------
+BACKENDS = ("local", "ray")
+RAY_EXTRA = "pip install 'socnav_mj[ray]'"
+RAY_MARKER = ".compare_ray_{token}"  # written by the driver into --out; every task reads it back
+#: runs the command after asking the kernel for SIGTERM when the parent (the Ray worker) dies, so a
+#: lost worker never leaves an adapt holding its folder's lock (SIGTERM: it checkpoints first)
+_DIE_WITH_PARENT = ("import ctypes, os, signal, sys\n"
+                    "ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))\n"
+                    "if os.getppid() != int(sys.argv[1]):\n"
+                    "    os._exit(128 + int(signal.SIGTERM))\n"
+                    "os.execv(sys.argv[2], sys.argv[2:])\n")
+
+
+class RunKilled(RuntimeError):
+    """A run's process was killed by a signal: the Ray task raises it so that Ray retries the task
+    (`retry_exceptions`), and the retry resumes the run."""
+
+    def __init__(self, message: str, rc: int) -> None:
+        super().__init__(message, rc)
+        self.rc = rc
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+def import_ray() -> Any:
+    """`ray`, or a one-line CompareError naming the extra that installs it."""
+    try:
+        import ray
+    except ImportError:
+        raise CompareError(f"--backend ray needs Ray, which is not installed: {RAY_EXTRA}") from None
+    return ray
+
+
+def _die_with_parent() -> list[str]:
+    return [sys.executable, "-S", "-c", _DIE_WITH_PARENT, str(os.getpid())] \
+        if sys.platform.startswith("linux") else []
+
+
+def _wait_unlocked(seed_dir: Path, timeout_s: float, poll_s: float = 1.0) -> None:
+    """Wait until no process holds `seed_dir/lock` (a killed attempt's adapt may still be writing
+    its checkpoint), at most `timeout_s`; after that adapt itself refuses, naming the holder."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            fd = os.open(seed_dir / "lock", os.O_RDWR)
+        except FileNotFoundError:
+            return
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            return
+        except OSError as e:
+            if e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise
+        finally:
+            os.close(fd)
+        if time.monotonic() >= deadline:
+            return
+        time.sleep(poll_s)
+
+
+def ray_run(grid: Grid, run: Run, token: str, fresh: bool) -> dict[str, Any]:
+    """The Ray task of one run, on whichever node Ray picked: the local backend's `start_run`, waited
+    for; {"status": report key, "entry": ...}. Raises RunKilled when the run was killed (Ray then
+    retries), CompareError when this node does not share `--out` with the driver (not retried).
+    `fresh`: the run was missing when the grid was planned, so data without a checkpoint found
+    after an attempt of this grid are that attempt's and may be discarded."""
+    marker = grid.out / RAY_MARKER.format(token=token)
+    try:
+        seen = marker.read_text().strip()
     except OSError:
-        return ""
+        seen = None
+    if seen != token:
+        raise CompareError(f"node {socket.gethostname()} does not see {marker} that the driver "
+                           "wrote: --out must be on a filesystem every node mounts at the same path")
+    if grid.cwd is not None and not grid.cwd.is_dir():
+        raise CompareError(f"node {socket.gethostname()} has no folder {grid.cwd}, the driver's "
+                           "working directory: start compare from a folder every node mounts at the "
+                           "same path")
+    _wait_unlocked(run.seed_dir, LOCK_WAIT_S)
+    prior = attempts(run, token)
+    try:
+        started = start_run(grid, run, attempt_of=token, restart_own_orphan=fresh,
+                            prefix=_die_with_parent())
+    except OrphanRun as e:
+        return {"status": "orphans", "entry": {"run": run.label, "path": str(run.seed_dir),
+                                               "why": str(e)}}
+    if started is None:  # an earlier attempt finished it (its worker died before it returned)
+        return {"status": "finished",
+                "entry": {"run": run.label, "rc": 0, "wall_s": 0.0, "attempts": prior}}
+    try:
+        while started.proc.poll() is None:
+            time.sleep(0.5)
+    finally:  # also when Ray cancels the task (KeyboardInterrupt): the run checkpoints first
+        stop_run(started)
+    status, entry = end_entry(grid, started)
+    entry |= {"node": socket.gethostname(), "attempts": prior + 1}
+    rc = started.proc.returncode
+    if status == "failed" and was_killed(rc):
+        raise RunKilled(f"{run.label}: adapt was killed (exit {rc}) in attempt {prior + 1}; "
+                        f"log {run.log_path}", rc)
+    return {"status": status, "entry": entry}
+
+
+def _check_ray_resources(ray: Any, opts: RayOptions) -> None:
+    """Refuse a per-run request that no node can meet (Ray would queue the tasks forever)."""
+    nodes = [n.get("Resources", {}) for n in ray.nodes() if n.get("Alive")]
+    if any(r.get("CPU", 0.0) >= opts.cpus_per_run and r.get("GPU", 0.0) >= opts.gpus_per_run
+           for r in nodes):
+        return
+    have = sorted({(r.get("CPU", 0.0), r.get("GPU", 0.0)) for r in nodes}, reverse=True)
+    raise CompareError(
+        f"no Ray node has {opts.cpus_per_run:g} CPU and {opts.gpus_per_run:g} GPU for one run "
+        f"(nodes: {', '.join(f'{c:g} CPU / {g:g} GPU' for c, g in have) or 'none'}); lower "
+        "--ray-cpus-per-run / --ray-gpus-per-run or start a node that has them")
+
+
+def _ray_failure(run: Run, err: BaseException) -> dict[str, Any]:
+    """The report entry of a task that ended in an exception (after its retries)."""
+    cause = getattr(err, "cause", None) or err
+    lines = str(cause).strip().splitlines() or [type(cause).__name__]
+    return {"run": run.label, "rc": getattr(cause, "rc", None), "error": lines[-1],
+            "log": str(run.log_path), "tail": _tail(run.log_path)}
+
+
+def _run_ray(grid: Grid, todo: list[tuple[Run, str]], report: dict[str, list[dict[str, Any]]],
+             opts: RayOptions, bar: _Bar, poll_s: float) -> None:
+    # Ray prints its cluster's messages ("task failed, will be retried") to stdout, which is the
+    # command's JSON under --json: they go to stderr with the progress bar
+    with contextlib.redirect_stdout(sys.stderr):
+        _run_ray_tasks(grid, todo, report, opts, bar, poll_s)
+
+
+def _run_ray_tasks(grid: Grid, todo: list[tuple[Run, str]], report: dict[str, list[dict[str, Any]]],
+                   opts: RayOptions, bar: _Bar, poll_s: float) -> None:
+    ray = import_ray()
+    own = not ray.is_initialized()  # a Ray this process already joined (tests, notebooks) stays up
+    if own:  # "local": a new local Ray even where RAY_ADDRESS or a `ray start` would be found
+        ray.init(address=opts.address or "local",
+                 num_cpus=opts.num_cpus if opts.address is None else None,
+                 include_dashboard=False, logging_level=logging.WARNING, log_to_driver=False)
+    # the tasks see absolute paths; `cwd` keeps a relative --base meaning what it means here (the
+    # base is part of a run's identity, so it is passed as the user spelled it)
+    remote_grid = dataclasses.replace(grid, out=grid.out.resolve(), cwd=Path.cwd())
+    token = uuid.uuid4().hex[:12]
+    marker = remote_grid.out / RAY_MARKER.format(token=token)
+    pending: dict[Any, Run] = {}
+    try:
+        _check_ray_resources(ray, opts)
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.write_text(token + "\n")
+        task = ray.remote(ray_run).options(
+            num_cpus=opts.cpus_per_run, num_gpus=opts.gpus_per_run, max_retries=opts.max_retries,
+            retry_exceptions=[RunKilled])
+        for run, state in todo:
+            remote_run = dataclasses.replace(run, out=remote_grid.out)
+            pending[task.remote(remote_grid, remote_run, token, state == "missing")] = run
+        done = 0
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=poll_s)
+            for ref in ready:
+                run = pending.pop(ref)
+                try:
+                    result = ray.get(ref, timeout=60.0)
+                    report[result["status"]].append(result["entry"])
+                except Exception as e:  # RunKilled after the retries, a lost node, CompareError
+                    report["failed"].append(_ray_failure(dataclasses.replace(
+                        run, out=remote_grid.out), e))
+                done += 1
+            bar.update(done, pending=len(pending), failed=len(report["failed"]))
+    finally:
+        if pending:  # interrupted: cancel; a running task stops its run (SIGTERM: it checkpoints)
+            for ref in pending:
+                ray.cancel(ref)
+            ray.wait(list(pending), num_returns=len(pending), timeout=STOP_WAIT_S)
+        marker.unlink(missing_ok=True)
+        if own:
+            ray.shutdown()
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -337,8 +758,35 @@ def analyse_grid(out: Path, methods: Sequence[str], tasks: Sequence[str], seeds:
                 notes.append(f"{m}/{t}: no paired base episodes (run with --no-base-reference?)")
                 continue
             r["base_checksums"] = sorted({_checksum(task_dir / f"seed_{s}") for s in done})
+            r["settings"], differing = recorded_settings(task_dir, done)
+            if differing:
+                notes.append(f"{m}/{t}: the seeds recorded different settings ({', '.join(differing)}); "
+                             f"seed {done[0]}'s are listed")
             analyses[m][t] = r
     return analyses, notes
+
+
+#: config.json settings that only say how a run was kept (or where it is), not what it is
+BOOKKEEPING_SETTINGS = ("task", "method", "episodes", "checkpoint_minutes", "checkpoint_every",
+                        "traj_window")
+
+
+def recorded_settings(task_dir: Path, seeds: Sequence[int]) -> tuple[dict[str, Any], list[str]]:
+    """The settings the first of `seeds` recorded in its config.json (robot, dynamics, base, preset,
+    update schedule, `--set` overrides, ...), and the keys in which another seed differs."""
+    found = []
+    for s in seeds:
+        try:
+            st = json.loads((task_dir / f"seed_{s}" / "config.json").read_text())["settings"]
+        except (OSError, KeyError, ValueError, TypeError):
+            continue
+        found.append({k: v for k, v in st.items() if k not in BOOKKEEPING_SETTINGS})
+    if not found:
+        return {}, []
+    first = found[0]
+    differing = sorted({k for other in found[1:] for k in set(first) | set(other)
+                        if first.get(k) != other.get(k)})
+    return first, differing
 
 
 def _checksum(seed_dir: Path) -> str:
@@ -398,6 +846,7 @@ def summarise(r: Mapping[str, Any]) -> dict[str, Any]:
         "worst_nav_time": worst_window(r, "nav_time"),  # the paper's other sign of a dip
         "success_std_mean_over_windows": sum(stds) / len(stds) if stds else None,
         "base_checksums": r.get("base_checksums", []),
+        "settings": r.get("settings", {}),  # what the runs recorded (robot, dynamics, preset, ...)
     }
 
 
@@ -540,6 +989,7 @@ def write_outputs(out: Path, methods: Sequence[str], tasks: Sequence[str], seeds
                   window: int, episodes: int | None) -> dict[str, Any]:
     """Analyse the finished runs under `out` and write the figure, summary and orderings."""
     from socnav_mj.eval.plots import plot_method_comparison
+    from socnav_mj.pipeline.common import atomic_write_json
 
     analyses, notes = analyse_grid(out, methods, tasks, seeds, window, episodes)
     if not any(analyses[m] for m in methods):
@@ -580,13 +1030,40 @@ def canonical_tasks(tasks: Sequence[str]) -> list[str]:
     return out
 
 
+def ray_options(args: argparse.Namespace) -> RayOptions | None:
+    """The Ray backend's options from the flags; refuses Ray flags without `--backend ray` (they
+    would be ignored) and `--jobs` with `--address` (a cluster's resources decide)."""
+    ray_flags = {"--address": args.address, "--ray-cpus-per-run": args.ray_cpus_per_run,
+                 "--ray-gpus-per-run": args.ray_gpus_per_run, "--max-retries": args.max_retries}
+    if args.backend != "ray":
+        given = [flag for flag, value in ray_flags.items() if value is not None]
+        if given:
+            raise CompareError(f"{', '.join(given)} only apply to --backend ray")
+        return None
+    if args.address is not None and args.jobs is not None:
+        raise CompareError("--jobs sizes a local Ray; on the cluster at --address the resources per "
+                           "run (--ray-cpus-per-run, --ray-gpus-per-run) decide how many run at once")
+    cpus = 1.0 if args.ray_cpus_per_run is None else args.ray_cpus_per_run
+    cuda = args.device is not None and args.device.startswith("cuda")
+    gpus = (1.0 if cuda else 0.0) if args.ray_gpus_per_run is None else args.ray_gpus_per_run
+    return RayOptions(address=args.address,
+                      num_cpus=None if args.address is not None else (args.jobs or 1) * cpus,
+                      cpus_per_run=cpus, gpus_per_run=gpus,
+                      max_retries=3 if args.max_retries is None else args.max_retries)
+
+
 def compare(args: argparse.Namespace) -> dict[str, Any]:
     out = Path(args.out)
+    if args.backend == "ray" and not args.analyse_only:
+        import_ray()  # at once: before seconds of validation
+    ray = ray_options(args) if not args.analyse_only else None
     args.tasks = canonical_tasks(args.tasks)
     if len(set(args.tasks)) != len(args.tasks):
         raise CompareError(f"--tasks names one task twice (as {args.tasks})")
+    presets = parse_presets(args.preset, args.methods)
     overrides = validate(args.methods, args.tasks, args.robot, args.base, args.set,
-                         check_configs=not args.analyse_only)
+                         check_configs=not args.analyse_only, presets=presets,
+                         dynamics=args.dynamics, update_schedule=args.update_schedule)
     report: dict[str, Any] = {}
     if not args.analyse_only:
         if args.episodes is None:
@@ -596,8 +1073,12 @@ def compare(args: argparse.Namespace) -> dict[str, Any]:
             lhs = item.partition("=")[0]
             raw[lhs.partition(".")[0].strip()].append(item.split(".", 1)[1])
         grid = Grid(list(args.methods), list(args.tasks), list(args.seeds), out, args.episodes,
-                    args.window, args.robot, args.base, overrides, raw)
-        report = run_grid(grid, jobs=args.jobs, progress=not args.no_progress)
+                    window=args.window, robot=args.robot, base=args.base, overrides=overrides,
+                    raw_sets=raw, dynamics=args.dynamics, update_schedule=args.update_schedule,
+                    presets=presets, device=args.device)
+        check_command(grid)
+        report = run_grid(grid, jobs=args.jobs or 1, progress=not args.no_progress,
+                          backend=args.backend, ray=ray)
     elif not out.is_dir():
         raise CompareError(f"--analyse-only: {out} does not exist (nothing to analyse)")
     try:
@@ -617,10 +1098,16 @@ def cmd_compare(args: argparse.Namespace) -> int:
         for key in ("skipped", "finished"):
             if result.get(key):
                 print(f"{key}: {', '.join(e['run'] for e in result[key])}")
+        retried = [f"{e['run']} ({e['attempts']} attempts)" for e in result.get("finished", [])
+                   if e.get("attempts", 1) > 1]
+        if retried:
+            print(f"retried: {', '.join(retried)}")
         for e in result.get("orphans", []):
             print(f"not resumed: {e['run']}: {e['why']}", file=sys.stderr)
         for e in result.get("failed", []):
-            print(f"FAILED {e['run']} (exit {e['rc']}), log {e['log']}:\n{e['tail']}", file=sys.stderr)
+            why = f" ({e['error']})" if e.get("error") else ""
+            print(f"FAILED {e['run']} (exit {e['rc']}){why}, log {e['log']}:\n{e['tail']}",
+                  file=sys.stderr)
         for n in result["notes"]:
             print(f"note: {n}")
         if result["orderings"]:
@@ -644,8 +1131,35 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="grid folder: <out>/<method>/<task>/seed_<s>/")
     p.add_argument("--window", type=positive_int, default=100, help="episodes per window (paper: 100)")
     p.add_argument("--robot", default="mecanum")
+    p.add_argument("--dynamics", default=None, help="dynamics profile of every run, e.g. heavy_payload")
     p.add_argument("--base", default=None, help="base policy checkpoint (default: the shipped one)")
-    p.add_argument("--jobs", type=positive_int, default=1, help="runs in parallel (one process each)")
+    p.add_argument("--preset", action="append", default=[], metavar="[METHOD=]NAME",
+                   help="a [presets.NAME] table of baselines/<method>.toml, for one method "
+                        "(dsrl=paper_box) or for every method of --methods (NAME)")
+    p.add_argument("--update-schedule", default=None, metavar="step|episode",
+                   help="adapt's --update-schedule for every run (default: each method's config; "
+                        "DPPO has none: --set METHOD.update_schedule=... sets one method's)")
+    p.add_argument("--device", default=None,
+                   help="adapt's --device for every run (passed only when given); with "
+                        "--backend ray, cuda... makes each run reserve a GPU")
+    p.add_argument("--jobs", type=positive_int, default=None,
+                   help="runs in parallel on this machine (default 1; with --backend ray: the "
+                        "local Ray's runs at once)")
+    p.add_argument("--backend", choices=BACKENDS, default="local",
+                   help="local: processes on this machine; ray: one Ray task per run "
+                        f"({RAY_EXTRA}); --out on a filesystem every node shares")
+    p.add_argument("--address", default=None,
+                   help="--backend ray: join this Ray cluster (e.g. auto, or HEAD:6379) instead of "
+                        "starting a local one")
+    p.add_argument("--ray-cpus-per-run", type=positive_float, default=None, metavar="N",
+                   help="--backend ray: CPUs each run reserves (default 1; the run itself uses "
+                        "one torch thread, as with the local backend)")
+    p.add_argument("--ray-gpus-per-run", type=float_in(0.0, math.inf), default=None, metavar="G",
+                   help="--backend ray: GPUs each run reserves, fractions allowed (default 1 with "
+                        "--device cuda..., else 0)")
+    p.add_argument("--max-retries", type=nonneg_int, default=None, metavar="R",
+                   help="--backend ray: retries of a run whose worker died or whose process was "
+                        "killed by a signal; the retry resumes it (default 3)")
     p.add_argument("--analyse-only", action="store_true", help="only analyse the finished runs")
     p.add_argument("--set", action="append", default=[], metavar="METHOD.KEY=VALUE",
                    help="a method's hyperparameter, e.g. --set dsrl.noise_bound=3.0")
@@ -653,5 +1167,3 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_compare)
     return p
-
-

@@ -157,6 +157,8 @@ class SocNavEnv(gymnasium.Env):
         self._n_substeps = n_substeps(self.physics, self.config.control_dt)
         self._model_ptr = self.physics.model.ptr
         self._data_ptr = self.physics.data.ptr
+        # the bad-qacc counter as a live view into MjData (indexing `warning` anew costs ~1 us)
+        self._badqacc_stat = self._data_ptr.warning[_BADQACC]
         self._badqacc = 0
         self.render_mode = render_mode
         self.render_size = render_size
@@ -183,7 +185,7 @@ class SocNavEnv(gymnasium.Env):
             self.task._random = np.random.RandomState(seed)
         with self.physics.reset_context():
             self.task.initialize_episode(self.physics)
-        self._badqacc = self._data_ptr.warning[_BADQACC].number
+        self._badqacc = self._badqacc_stat.number
         self._episode_over = False
         if self._renderer is not None:
             self._renderer.reset()
@@ -197,8 +199,8 @@ class SocNavEnv(gymnasium.Env):
         # mj_step directly (dm_control's Physics.step adds a context manager per call); the
         # divergence check it would do is the bad-qacc warning counter below.
         mujoco.mj_step(self._model_ptr, self._data_ptr, self._n_substeps)
-        if self._data_ptr.warning[_BADQACC].number != self._badqacc:
-            self._badqacc = self._data_ptr.warning[_BADQACC].number
+        if self._badqacc_stat.number != self._badqacc:
+            self._badqacc = self._badqacc_stat.number
             raise RuntimeError(
                 f"MuJoCo physics diverged (bad qacc) at t={self._data_ptr.time:.3f} s in "
                 f"{self.config.name} with robot {self.config.robot!r}"

@@ -200,3 +200,53 @@ def test_unknown_backend_is_refused():
     with pytest.raises(ValueError, match="unknown OrcaCrowd backend"):
         OrcaCrowd(backend="cuda").step(np.zeros((2, 2)) + [[0, 0], [1, 0]], np.zeros((2, 2)),
                                        np.zeros((2, 2)), 0.25)
+
+
+@pytest.mark.parametrize(("kind", "n", "visible"), [("circle", 15, False), ("square", 30, True),
+                                                    ("corridor", 5, False)])
+def test_advance_equals_the_numpy_steps_bit_for_bit(kind, n, visible):
+    """`advance` (one compiled call) moves a crowd exactly as preferred_velocities, the
+    compiled step and p + v dt in numpy do, bit for bit over whole episodes, goals reached
+    (preferred speed below 1) and a visible robot included."""
+    from socnav_mj.crowd.scenarios import generate
+
+    crowd = OrcaCrowd()
+    reached = 0
+    for seed in range(4):
+        sc = generate(kind, np.random.RandomState(seed), n)
+        p, v = sc.ped_starts.copy(), np.zeros((n, 2))
+        fp, fv = p.copy(), v.copy()
+        for t in range(60):
+            robot = np.array([0.1, -4.0 + 0.1 * t, 0.0, 0.4])
+            extra = (robot[None, :2], robot[None, 2:], 0.3) if visible else (None, None, None)
+            v = crowd.step(p, v, preferred_velocities(p, sc.ped_goals), 0.25, *extra)
+            rows = crowd.last_infeasible.copy()
+            p = p + v * 0.25
+            fp, fv = crowd.advance(fp, fv, sc.ped_goals, 0.25, robot if visible else None, 0.3)
+            np.testing.assert_array_equal(fp.view(np.int64), p.view(np.int64))
+            np.testing.assert_array_equal(fv.view(np.int64), v.view(np.int64))
+            np.testing.assert_array_equal(crowd.last_infeasible, rows)
+        reached += int((np.linalg.norm(p - sc.ped_goals, axis=1) < 1.0).sum())
+    assert reached > 0
+
+
+def test_numpy_cabs_is_numpys_complex_absolute_bit_for_bit():
+    """The kernel's |x + iy| rounds as numpy's (its SIMD loop is not libm's hypot, which
+    differs in the last bit for a third of these inputs)."""
+    from numba import njit
+
+    from socnav_mj.crowd._orca_jit import numpy_cabs
+
+    @njit
+    def many(x, y):
+        out = np.empty_like(x)
+        for i in range(len(x)):
+            out[i] = numpy_cabs(x[i], y[i])
+        return out
+
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(0, 3, 200_000), rng.normal(0, 3, 200_000)
+    x[::10], y[5::17], x[3::23] = 0.0, 0.0, y[3::23]
+    want = np.abs(x + 1j * y)
+    np.testing.assert_array_equal(many(x, y).view(np.int64), want.view(np.int64))
+    assert (np.hypot(x, y) != want).mean() > 0.1  # so the test can tell the two apart

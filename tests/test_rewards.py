@@ -147,3 +147,42 @@ def test_rewards_end_to_end_collision_and_success():
             break
     assert info["is_success"] and r == 1.0 and total == 1.0
     assert info["nav_time"] == pytest.approx(8.0, abs=0.25)
+
+
+def _random_steps(rng, n, trials):
+    """Random robot and pedestrian moves of one step, some of them exactly at rest or aligned."""
+    for t in range(trials):
+        rs, re = rng.normal(0, 2, 2), rng.normal(0, 2, 2)
+        ps = rng.normal(0, 2, (n, 2))
+        pe = ps + rng.normal(0, 0.3, (n, 2))
+        if t % 5 == 0:
+            pe[: n // 2] = ps[: n // 2]  # pedestrians at rest
+            re = rs.copy()
+        if t % 7 == 0:
+            pe[-1] = ps[-1] + (re - rs)  # moving with the robot: zero relative displacement
+        yield rs, re, ps, pe
+
+
+@pytest.mark.parametrize("n", [1, 5, 30])
+def test_compiled_step_geometry_equals_the_numpy_definitions(n):
+    """The task's compiled step (`_step_jit.step_geometry`) gives bit for bit the minimum of
+    `swept_clearance`, `convention_violated` for either side and the corridor arrivals."""
+    from socnav_mj.suite._step_jit import CONVENTION_CODES, step_geometry
+
+    rng = np.random.default_rng(n)
+    seen = set()
+    for rs, re, ps, pe in _random_steps(rng, n, 300):
+        goals = pe + rng.normal(0, 0.6, (n, 2))
+        want = float(swept_clearance(rs, re, ps, pe, 0.6).min())
+        for convention in ("keep_left", "keep_right", "none"):
+            cfg = RewardConfig(convention=convention)
+            arrived = np.zeros(n, dtype=bool)
+            got, violated, count = step_geometry(
+                ps, pe, rs, re, 0.6, CONVENTION_CODES[convention], cfg.passing_longitudinal,
+                cfg.passing_lateral, goals, 0.5, arrived)
+            assert np.float64(got).view(np.int64) == np.float64(want).view(np.int64)
+            assert violated == convention_violated(cfg, re, pe)
+            np.testing.assert_array_equal(arrived, np.linalg.norm(goals - pe, axis=1) <= 0.5)
+            assert count == arrived.sum()
+            seen.add((convention, violated))
+    assert {("keep_left", True), ("keep_left", False), ("keep_right", True)} <= seen

@@ -252,3 +252,74 @@ def test_env_docstrings_document_every_section_and_override():
     for key in ("robot", "pedestrians", "mask"):
         assert f"`{key}`" in doc and f"`{key}`" in suite.SocialNavigation.__doc__
     assert "v0: initial" in doc and "v0, initial" in suite.SocialNavigation.__doc__
+
+
+@pytest.mark.parametrize("n", [2, 5, 15, 30, 64])
+def test_compiled_observation_rows_equal_numpys_product(n):
+    """`_step_jit.observe_pedestrians` rounds as `(rel @ rot).astype(float32)` did, bit for bit
+    in float64 already (OpenBLAS: one FMA per product from a zero accumulator), zeros' signs
+    included."""
+    import math
+
+    from numba import njit
+
+    from socnav_mj.suite._step_jit import fma, observe_pedestrians
+
+    @njit
+    def rows64(rel, rot):  # the kernel's sums, kept in float64 for a stricter comparison
+        out = np.empty_like(rel)
+        for i in range(rel.shape[0]):
+            for j in range(4):
+                acc = 0.0
+                for k in range(4):
+                    acc = fma(rel[i, k], rot[k, j], acc)
+                out[i, j] = acc
+        return out
+
+    rng = np.random.default_rng(n)
+    for t in range(200):
+        pos, vel = rng.normal(0, 3, (n, 2)), rng.normal(0, 1, (n, 2))
+        p, v = rng.normal(0, 2, 2), rng.normal(0, 1, 2)
+        if t % 4 == 0:
+            vel[:], v[:] = 0.0, 0.0  # a reset: every relative velocity +0
+        if t % 6 == 0:
+            vel[0] = v  # a pedestrian moving with the robot
+        c, s = math.cos(t * 0.37 - 3.0), math.sin(t * 0.37 - 3.0)
+        rot = np.zeros((4, 4))
+        rot[0, 0] = rot[1, 1] = rot[2, 2] = rot[3, 3] = c
+        rot[1, 0] = rot[3, 2] = s
+        rot[0, 1] = rot[2, 3] = -s
+        rel = np.concatenate((pos - p, vel - v), axis=1)
+        want = rel @ rot
+        np.testing.assert_array_equal(rows64(rel, rot).view(np.int64), want.view(np.int64))
+        got = observe_pedestrians(pos, vel, *p.tolist(), *v.tolist(), c, s)
+        np.testing.assert_array_equal(got.view(np.int32), want.astype(np.float32).view(np.int32))
+
+
+def test_single_pedestrian_observation_is_its_relative_state():
+    """One pedestrian (numpy's matrix-vector path): the row is its robot-frame relative state."""
+    env = gymnasium.make("socnav_mj/Circle15-v1", robot="holonomic", num_pedestrians=1).unwrapped
+    obs, _ = env.reset(seed=1)
+    for _ in range(3):
+        obs, *_ = env.step(np.array([0.7, 0.2], dtype=np.float32))
+    task = env.task
+    yaw, p, v = task.robot_state.yaw, task.robot_state.position, task.robot_state.velocity
+    c, s = np.cos(yaw), np.sin(yaw)
+    world = np.concatenate((task.crowd.positions[0] - p, task.crowd.velocities[0] - v))
+    body = [c * world[0] + s * world[1], -s * world[0] + c * world[1],
+            c * world[2] + s * world[3], -s * world[2] + c * world[3]]
+    assert obs["pedestrians"].shape == (1, 4)
+    np.testing.assert_allclose(obs["pedestrians"][0], body, atol=1e-5)
+
+
+def test_a_diverging_physics_step_raises():
+    """MuJoCo's bad-qacc warning (the gym step's divergence check) stops the episode loudly."""
+    env = gymnasium.make("socnav_mj/Circle15-v1", robot="holonomic").unwrapped
+    env.reset(seed=0)
+    env.step(np.zeros(2, dtype=np.float32))
+    env.physics.data.qfrc_applied[0] = 1e30  # an acceleration beyond MuJoCo's limit
+    with pytest.raises(RuntimeError, match="diverged"):
+        env.step(np.zeros(2, dtype=np.float32))
+    env.physics.data.qfrc_applied[0] = 0.0
+    env.reset(seed=0)  # the counter is re-read at reset: the next episode runs
+    env.step(np.zeros(2, dtype=np.float32))

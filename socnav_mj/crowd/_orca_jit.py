@@ -7,6 +7,11 @@ distance as RVO2's kd-tree query keeps them), one ORCA half-plane per neighbour,
 incremental linearProgram2 and, when it fails, linearProgram3 from where it stopped. The numpy
 version stays the reference the tests compare against (equal to 1e-9 m/s).
 
+`crowd_step_kernel` is the whole human step of a task's crowd in one call: CrowdNav's preferred
+velocity, the ORCA solve and p += v dt. It rounds exactly as the numpy code it replaces
+(`orca.preferred_velocities` and the integration in numpy), so a task's pedestrians move bit for
+bit as before; `numpy_cabs` is numpy's own complex absolute value, which is not libm's `hypot`.
+
 `cache=True` writes the compiled code next to this file (`__pycache__`); where that folder is
 read-only (an installed package), numba falls back to its user cache folder
 (`NUMBA_CACHE_DIR` or the platform's cache directory), so only the first process on a machine
@@ -18,10 +23,39 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 
 #: RVO2's `RVO_EPSILON` (also `orca.RVO_EPSILON`)
 _EPS = 1e-5
+
+
+@intrinsic
+def fma(typingctx, x, y, z):
+    """x * y + z with one rounding (LLVM's `llvm.fma.f64`: the FMA instruction, or libm's `fma`
+    where the CPU has none). numpy's SIMD loops and OpenBLAS round this way on FMA machines."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.DoubleType(), [ir.DoubleType()] * 3)
+        fn = builder.module.declare_intrinsic("llvm.fma", [ir.DoubleType()], fnty)
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@njit(cache=True)
+def numpy_cabs(x: float, y: float) -> float:
+    """|x + iy| rounded as numpy's `absolute` of a complex128 array (its SIMD loop):
+    max * sqrt(fma(min / max, min / max, 1)), which differs from `hypot` in the last bit for
+    about a third of all inputs. Infinite and NaN parts are not handled (never met here)."""
+    re = abs(x)
+    im = abs(y)
+    larger = re if re > im else im
+    smaller = im if im < re else re
+    ratio = 0.0 if larger == 0.0 else smaller / larger
+    return math.sqrt(fma(ratio, ratio, 1.0)) * larger
 
 
 @njit(cache=True)
@@ -236,4 +270,56 @@ def step_kernel(pos: np.ndarray, vel: np.ndarray, radii: np.ndarray, n: int, pre
             _lp3(lines, count, fail, cap, res, proj, tmp, new)
         out[a, 0] = res[0]
         out[a, 1] = res[1]
+    return out
+
+
+@njit(cache=True)
+def crowd_step_kernel(pos: np.ndarray, vel: np.ndarray, goals: np.ndarray, robot: np.ndarray,
+                      robot_radius: float, rvo_radius: float, pref_speed: float, cap: float,
+                      neighbor_dist: float, max_neighbors: int, time_horizon: float,
+                      dt: float, infeasible: np.ndarray) -> np.ndarray:
+    """CrowdNav's human step for (N, 2) positions, velocities and goals, in one call.
+
+    `robot` is (0, 4) for an invisible robot or (1, 4) (x, y, vx, vy) for a visible one, sensed
+    at `robot_radius` (already inflated as RVO2 sees it). Returns (2, N, 2): the new positions
+    and the new velocities (one array: each array returned to Python costs a boxing); marks
+    `infeasible` (N,) as `step_kernel` does. Equal bit for bit to `orca.preferred_velocities`,
+    then `step_kernel`, then `positions + velocities * dt` in numpy.
+    """
+    n = pos.shape[0]
+    pref = np.empty((n, 2))
+    for a in range(n):
+        dx = goals[a, 0] - pos[a, 0]
+        dy = goals[a, 1] - pos[a, 1]
+        dist = numpy_cabs(dx, dy)
+        if dist > pref_speed:  # numpy: delta * (pref_speed / max(dist, 1e-300)), complex x real
+            scale = pref_speed / max(dist, 1e-300)
+            dx = dx * scale
+            dy = dy * scale
+        pref[a, 0] = dx
+        pref[a, 1] = dy
+    m = n + robot.shape[0]
+    all_pos = np.empty((m, 2))
+    all_vel = np.empty((m, 2))
+    radii = np.empty(m)
+    for a in range(n):
+        all_pos[a, 0] = pos[a, 0]
+        all_pos[a, 1] = pos[a, 1]
+        all_vel[a, 0] = vel[a, 0]
+        all_vel[a, 1] = vel[a, 1]
+        radii[a] = rvo_radius
+    for r in range(robot.shape[0]):
+        all_pos[n + r, 0] = robot[r, 0]
+        all_pos[n + r, 1] = robot[r, 1]
+        all_vel[n + r, 0] = robot[r, 2]
+        all_vel[n + r, 1] = robot[r, 3]
+        radii[n + r] = robot_radius
+    new_vel = step_kernel(all_pos, all_vel, radii, n, pref, cap, neighbor_dist, max_neighbors,
+                          time_horizon, dt, infeasible)
+    out = np.empty((2, n, 2))
+    for a in range(n):
+        out[0, a, 0] = pos[a, 0] + new_vel[a, 0] * dt
+        out[0, a, 1] = pos[a, 1] + new_vel[a, 1] * dt
+        out[1, a, 0] = new_vel[a, 0]
+        out[1, a, 1] = new_vel[a, 1]
     return out

@@ -92,8 +92,21 @@ class OrcaCrowd:
     #: vectorised solver below, the reference the compiled one is tested against
     backend: str = "numba"
 
-    #: agents (rows) whose linear program was infeasible on the last `step` (linearProgram3)
-    last_infeasible: np.ndarray | None = field(default=None, init=False, repr=False)
+    #: rows infeasible on the last step: an index array, or the compiled step's boolean mask
+    #: (turned into indices when `last_infeasible` is read, so the step itself never pays it)
+    _infeasible: np.ndarray | None = field(default=None, init=False, repr=False)
+    _mask: np.ndarray | None = field(default=None, init=False, repr=False)  # `advance`'s buffer
+
+    @property
+    def last_infeasible(self) -> np.ndarray | None:
+        """Agents (rows) whose linear program was infeasible on the last step (linearProgram3)."""
+        if self._infeasible is not None and self._infeasible.dtype == np.bool_:
+            self._infeasible = np.flatnonzero(self._infeasible)
+        return self._infeasible
+
+    @last_infeasible.setter
+    def last_infeasible(self, rows: np.ndarray | None) -> None:
+        self._infeasible = rows
 
     @property
     def rvo_radius(self) -> float:
@@ -134,6 +147,49 @@ class OrcaCrowd:
             extra = (ez, _as_complex(extra_velocities),
                      er + self.radius_inflation + self.safety_space)
         return _as_xy(self.step_complex(z, w, pref, dt, extra))
+
+    def advance(
+        self,
+        positions: np.ndarray,
+        velocities: np.ndarray,
+        goals: np.ndarray,
+        dt: float,
+        robot: np.ndarray | None = None,
+        robot_radius: float | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """CrowdNav's human step: new (positions, velocities) (N, 2) after one step of `dt`.
+
+        CrowdNav's preferred velocities towards `goals`, one synchronous ORCA solve, then
+        p += v dt (`simulate`'s loop body). `robot` (x, y, vx, vy) is a sensed, unmoved agent
+        of body radius `robot_radius` (a visible robot). With the numba backend it is one
+        compiled call, equal bit for bit to the three numpy steps it replaces.
+        """
+        if self.backend != "numba":
+            extra: tuple = (None, None, None)
+            if robot is not None:
+                r = np.asarray(robot, dtype=np.float64)
+                extra = (r[None, :2], r[None, 2:], robot_radius)
+            v = self.step(positions, velocities,
+                          preferred_velocities(positions, goals, self.pref_speed), dt, *extra)
+            return positions + v * dt, v
+        global _crowd_step_kernel
+        if _crowd_step_kernel is None:  # numba, imported and loaded on the first compiled step
+            from socnav_mj.crowd._orca_jit import crowd_step_kernel as _crowd_step_kernel
+        if robot is None:
+            sensed, sensed_radius = _NO_ROBOT, 0.0
+        else:
+            sensed = np.asarray(robot, dtype=np.float64).reshape(1, 4)
+            sensed_radius = float(robot_radius) + self.radius_inflation + self.safety_space
+        n = len(positions)
+        mask = self._mask
+        if mask is None or len(mask) != n:
+            mask = self._mask = np.zeros(n, dtype=np.bool_)
+        self._infeasible = mask  # read back as indices by `last_infeasible`
+        out = _crowd_step_kernel(
+            positions, velocities, goals, sensed, sensed_radius, self.rvo_radius,
+            float(self.pref_speed), float(self.speed_cap), float(self.neighbor_dist),
+            int(self.max_neighbors), float(self.time_horizon), float(dt), mask)
+        return out[0], out[1]
 
     def _step_jit(self, positions, velocities, pref, dt, extra_positions, extra_velocities,
                   extra_radii) -> np.ndarray:
@@ -282,6 +338,11 @@ class OrcaCrowd:
             out[t + 1] = z
         return out.view(np.float64).reshape(steps + 1, -1, 2)
 
+
+#: the sensed-robot rows of `advance` when the robot is invisible
+_NO_ROBOT = np.zeros((0, 4))
+#: `_orca_jit.crowd_step_kernel`, once `advance` has imported it
+_crowd_step_kernel = None
 
 _OTHERS: dict[tuple[int, int], np.ndarray] = {}
 

@@ -35,13 +35,15 @@ import math
 import numpy as np
 from navground import core, sim
 
-from socnav_mj.crowd.orca import OrcaCrowd, preferred_velocities
+from socnav_mj.crowd.orca import OrcaCrowd
 
 #: "orca": CrowdNav-exact ORCA (`OrcaCrowd`); "orca_navground": navground's ORCA behaviour (the
 #: crowd of task version v0, which crowds more: close pairs on 11-34 % of steps vs CrowdNav's
 #: 0.7-4.8 %); "social_force", "hrvo": navground's behaviours
 CROWD_MODELS = ("orca", "orca_navground", "social_force", "hrvo")
 _BEHAVIOR_TYPES = {"orca_navground": "ORCA", "social_force": "SocialForce", "hrvo": "HRVO"}
+#: `_crowd_jit.retarget_kernel`, once a navground crowd has imported it
+_retarget_kernel = None
 
 
 class Crowd:
@@ -76,9 +78,8 @@ class Crowd:
         self.goals = np.zeros((0, 2))
         self.positions = np.zeros((0, 2))
         self.velocities = np.zeros((0, 2))
-        self._slowed: list[bool] = []
-        self._target_speed: list[float] = []
-        self._goal_list: list[list[float]] = []
+        self._slowed = np.zeros(0, dtype=np.bool_)
+        self._target_speed = np.zeros(0)  # the speed last given to navground; NaN: v_pref
         self._index_stale = True
         self._orca: OrcaCrowd | None = None
         if model == "orca":
@@ -90,6 +91,7 @@ class Crowd:
                 time_horizon=time_horizon,
                 radius_inflation=radius_inflation,
             )
+        self._robot_row = np.zeros(4)  # the visible robot (x, y, vx, vy) handed to OrcaCrowd
         self._ready = False
 
     # -- construction ---------------------------------------------------------------------
@@ -118,9 +120,8 @@ class Crowd:
         self.goals = np.array(goals, dtype=np.float64).reshape(n, 2)
         self.positions = np.array(starts, dtype=np.float64).reshape(n, 2)
         self.velocities = np.zeros((n, 2))
-        self._slowed = [False] * n
-        self._target_speed = [math.nan] * n
-        self._goal_list = self.goals.tolist()
+        self._slowed = np.zeros(n, dtype=np.bool_)
+        self._target_speed = np.full(n, math.nan)
         self._ready = True
         if self._orca is not None:
             return  # OrcaCrowd keeps no state besides these arrays
@@ -197,24 +198,17 @@ class Crowd:
         """CrowdNav's preferred speed min(1, d): slow down the pedestrians within 1 m of goal.
 
         A pedestrian's speed is updated only when the wanted speed moved by more than
-        `SPEED_RESOLUTION`, so the speed follows min(1, d) to within 0.01 m/s.
+        `SPEED_RESOLUTION`, so the speed follows min(1, d) to within 0.01 m/s. One compiled
+        call (`_crowd_jit.retarget_kernel`) picks the pedestrians to update.
         """
-        # A plain loop: for 5-30 pedestrians it is ~3x cheaper than the dozen numpy calls.
-        goals = self._goal_list
+        global _retarget_kernel
+        if _retarget_kernel is None:  # numba, imported on the first use
+            from socnav_mj.crowd._crowd_jit import retarget_kernel as _retarget_kernel
         speeds = self._target_speed
-        slowed = self._slowed
-        resolution = self.SPEED_RESOLUTION
-        for i, (px, py) in enumerate(self.positions.tolist()):
-            gx, gy = goals[i]
-            d2 = (gx - px) * (gx - px) + (gy - py) * (gy - py)
-            if d2 < 1.0:
-                wanted = math.sqrt(d2) * self.v_pref
-                if not abs(wanted - speeds[i]) <= resolution:  # also true while speeds[i] is NaN
-                    self._set_target(i, speed=wanted)
-                slowed[i] = True
-            elif slowed[i]:
-                self._set_target(i, speed=None)
-                slowed[i] = False
+        for i in _retarget_kernel(self.positions, self.goals, speeds, self._slowed, self.v_pref,
+                                 self.SPEED_RESOLUTION).tolist():
+            speed = speeds[i]
+            self._behaviors[i].optimal_speed = self.v_pref if math.isnan(speed) else float(speed)
 
     # -- stepping -------------------------------------------------------------------------
     def step(
@@ -247,14 +241,15 @@ class Crowd:
         self, dt: float, robot_position: np.ndarray | None, robot_velocity: np.ndarray | None
     ) -> None:
         """CrowdNav's human step: preferred velocity, one ORCA solve from the same state, and
-        p += v dt. Goals are never reassigned and nobody parks at the goal (CrowdNav's)."""
-        pref = preferred_velocities(self.positions, self.goals)
-        extra: tuple = (None, None, None)
+        p += v dt, in one compiled call (`OrcaCrowd.advance`). Goals are never reassigned and
+        nobody parks at the goal (CrowdNav's)."""
+        robot = None
         if self.robot_visible and robot_position is not None:
-            extra = (np.reshape(robot_position, (1, 2)), np.reshape(robot_velocity, (1, 2)),
-                     self.robot_radius)
-        self.velocities = self._orca.step(self.positions, self.velocities, pref, dt, *extra)
-        self.positions = self.positions + self.velocities * dt
+            robot = self._robot_row
+            robot[0], robot[1] = robot_position[0], robot_position[1]
+            robot[2], robot[3] = robot_velocity[0], robot_velocity[1]
+        self.positions, self.velocities = self._orca.advance(
+            self.positions, self.velocities, self.goals, dt, robot, self.robot_radius)
 
     def _refresh_index(self) -> None:
         """Make positions written from Python visible to navground's neighbour search.
@@ -276,7 +271,6 @@ class Crowd:
             return  # the next step senses it there, at rest (all state is in these arrays)
         self._index_stale = True
         self._rest(self._agents[i], position)
-        self._goal_list[i] = [float(goal[0]), float(goal[1])]
         self._slowed[i] = False
         self._set_target(i, speed=None, new_goal=True)
 

@@ -58,6 +58,7 @@ class Robot(abc.ABC):
         self._vx = int(model.jnt_dofadr[model.name2id("robot_x", "joint")])
         self._vy = int(model.jnt_dofadr[model.name2id("robot_y", "joint")])
         self._vyaw = int(model.jnt_dofadr[model.name2id("robot_yaw", "joint")])
+        self._adjacent = self._qy == self._qx + 1 and self._vy == self._vx + 1
         # numpy views into MjData: reading them costs no wrapper lookups on the hot path
         self._qpos = physics.data.qpos
         self._qvel = physics.data.qvel
@@ -74,6 +75,10 @@ class Robot(abc.ABC):
 
     def state(self, physics) -> RobotState:
         qpos, qvel = self._qpos, self._qvel
+        if self._adjacent:  # robot_x, robot_y next to each other: one slice copy each
+            qx, vx = self._qx, self._vx
+            return RobotState(qpos[qx:qx + 2].copy(), qpos.item(self._qyaw),
+                              qvel[vx:vx + 2].copy())
         return RobotState(
             position=np.array((qpos[self._qx], qpos[self._qy])),
             yaw=float(qpos[self._qyaw]),

@@ -28,8 +28,9 @@ class HolonomicRobot(Robot):
         self._uy = model.name2id("robot_vy", "actuator")
 
     def apply_command(self, physics, command: np.ndarray) -> None:
-        yaw = self._qpos[self._qyaw]
+        yaw = self._qpos.item(self._qyaw)
         c, s = math.cos(yaw), math.sin(yaw)
+        vx, vy = float(command[0]), float(command[1])
         ctrl = self._ctrl
-        ctrl[self._ux] = c * command[0] - s * command[1]
-        ctrl[self._uy] = s * command[0] + c * command[1]
+        ctrl[self._ux] = c * vx - s * vy
+        ctrl[self._uy] = s * vx + c * vy

@@ -6,11 +6,15 @@ swappable part (`socnav_mj.robots`). One control step (dt = 0.25 s):
 
 1. `before_step`: check the action, scale it to a velocity command (clipped to the maximum
    speed), hand it to the robot (holonomic servos or mecanum IK), and advance the crowd by dt
-   through navground (the pedestrians move during the same step as the robot).
+   (the pedestrians move during the same step as the robot).
 2. `physics.step(n_substeps)`: MuJoCo integrates the robot.
 3. `after_step`: swept robot-pedestrian clearance over the step (CrowdNav's test, see
    `rewards.swept_clearance`), corridor re-entries, mocap poses for rendering, success,
    collision, convention and reward (eq. 1).
+
+The per-pedestrian parts of steps 3 and of `observe` run as two compiled calls
+(`socnav_mj.suite._step_jit`) that round exactly as the numpy definitions in `rewards`, so no
+step loops over pedestrians in Python.
 
 Pedestrians are mocap cylinders with no contacts: collision is geometric, as in CrowdNav, so a
 collision ends the episode rather than pushing the robot.
@@ -31,7 +35,7 @@ from dm_env import specs
 
 from socnav_mj.crowd.pedestrians import Crowd
 from socnav_mj.crowd.scenarios import CorridorFlow, Scenario, generate, min_spacing
-from socnav_mj.rewards import convention_violated, navigation_reward, swept_clearance
+from socnav_mj.rewards import convention_violated, navigation_reward
 from socnav_mj.robots import Robot, make_robot
 from socnav_mj.suite.config import TaskConfig
 
@@ -111,8 +115,15 @@ def build_physics(robot: Robot, num_pedestrians: int, pedestrian_radius: float |
     return physics
 
 
+_FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+
+
 def _check_action(action) -> tuple[float, float]:
     """The action as two finite floats, or a ValueError that says what is wrong with it."""
+    if type(action) is np.ndarray and action.shape == (2,) and action.dtype in _FLOAT_DTYPES:
+        ax, ay = action.tolist()  # the common case: exact, without a float64 copy
+        if math.isfinite(ax) and math.isfinite(ay):
+            return ax, ay
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -185,6 +196,18 @@ class SocialNavigation(base.Task):
         self._ped_ids: np.ndarray | None = None
         self._rotation = np.zeros((4, 4))
         self._ones = np.ones(self.num_slots, dtype=np.float32)
+        # Fixed per task: the collision distance, the keep-side code and the corridor arrival
+        # test of the compiled step geometry (numba; imported here, compiled once and cached).
+        from socnav_mj.suite import _step_jit
+
+        self._step_geometry = _step_jit.step_geometry
+        self._observe_pedestrians = _step_jit.observe_pedestrians
+        self._radii_sum = config.radius + self.crowd.ped_radius
+        reward = config.reward
+        self._convention_code = _step_jit.CONVENTION_CODES[reward.convention]
+        self._passing = (reward.passing_longitudinal, reward.passing_lateral)
+        self._arrive_tolerance = self.flow.arrive_tolerance if self.flow is not None else -1.0
+        self._arrived = np.zeros(self.num_pedestrians, dtype=np.bool_)
 
     # -- dm_control Task API --------------------------------------------------------------
     def action_spec(self, physics) -> specs.BoundedArray:
@@ -248,33 +271,39 @@ class SocialNavigation(base.Task):
         self.command = command
         state = self.robot_state
         self._robot_start = state.position
-        self._ped_start = self.crowd.positions.copy()
+        # Crowd.step binds new position arrays (a teleport writes in place, but only after the
+        # clearance below has used these), so the start positions need no copy.
+        self._ped_start = self.crowd.positions
         self.robot.apply_command(physics, command)
         self.crowd.step(self.control_dt, state.position, state.velocity)
 
     def after_step(self, physics) -> None:
         cfg = self.config
-        self.robot_state = self.robot.state(physics)
-        position = self.robot_state.position
+        state = self.robot_state = self.robot.state(physics)
+        position = state.position
         crowd = self.crowd
         if self.num_pedestrians:
-            clearance = swept_clearance(
-                self._robot_start, position, self._ped_start, crowd.positions,
-                cfg.radius + crowd.ped_radius,
-            )
-            self.min_clearance = float(clearance.min())
+            longitudinal, lateral = self._passing
+            clearance, violated, arrivals = self._step_geometry(
+                self._ped_start, crowd.positions, self._robot_start, position, self._radii_sum,
+                self._convention_code, longitudinal, lateral, crowd.goals,
+                self._arrive_tolerance, self._arrived)
+            self.min_clearance = clearance
+            if arrivals and self._corridor_reentries(self._arrived):
+                violated = convention_violated(self.reward_config, position, crowd.positions)
+            self._mocap_pos[self._mocap_rows, 0:2] = crowd.positions
         else:
             self.min_clearance = math.inf
-        if self.flow is not None:
-            self._corridor_reentries()
-        self._write_mocap(physics)
+            violated = False
+        if self._convention_code == 0:  # "none" or "area": no pedestrian involved
+            violated = convention_violated(self.reward_config, position, crowd.positions)
         self.step_count += 1
         self.nav_time = self.step_count * self.control_dt
         goal = self.scenario.robot_goal
         goal_distance = math.hypot(goal[0] - position[0], goal[1] - position[1])
         self.collision = self.min_clearance < 0.0
         self.success = (not self.collision) and goal_distance <= cfg.radius
-        self.violation = convention_violated(self.reward_config, position, crowd.positions)
+        self.violation = violated
         self.reward = navigation_reward(
             self.reward_config, self.min_clearance, goal_distance, cfg.radius
         ) + (self.reward_config.convention_penalty if self.violation else 0.0)
@@ -294,10 +323,14 @@ class SocialNavigation(base.Task):
 
     # -- helpers --------------------------------------------------------------------------
     def observe(self, physics) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Robot state (5,), pedestrians (slots, 4) and mask (slots,), in the robot frame."""
+        """Robot state (5,), pedestrians (slots, 4) and mask (slots,), in the robot frame.
+
+        Reads `robot_state` and the crowd's arrays as they are now, so an edited state is
+        observed as edited.
+        """
         state = self.robot_state
         c, s = math.cos(state.yaw), math.sin(state.yaw)
-        (px, py), (vx, vy) = state.position, state.velocity
+        (px, py), (vx, vy) = state.position.tolist(), state.velocity.tolist()
         goal = self.scenario.robot_goal
         gx, gy = goal[0] - px, goal[1] - py
         gx, gy = c * gx + s * gy, -s * gx + c * gy  # world -> robot frame
@@ -307,6 +340,11 @@ class SocialNavigation(base.Task):
         if not self.num_pedestrians:
             return robot, np.zeros((1, 4), dtype=np.float32), np.zeros(1, dtype=np.float32)
         crowd = self.crowd
+        if self.num_pedestrians > 1:
+            peds = self._observe_pedestrians(crowd.positions, crowd.velocities, px, py, vx, vy,
+                                             c, s)
+            return robot, peds, self._ones.copy()
+        # one row: numpy's matrix-vector product rounds unlike the compiled rows (module doc)
         rel = np.concatenate(  # (N, 4) pedestrian minus robot, world frame
             (crowd.positions - state.position, crowd.velocities - state.velocity), axis=1
         )
@@ -327,18 +365,21 @@ class SocialNavigation(base.Task):
             "nav_time": self.nav_time,
         }
 
-    def _corridor_reentries(self) -> None:
+    def _corridor_reentries(self, arrived: np.ndarray | None = None) -> bool:
         """Send pedestrians that reached their corridor end back to their start end.
 
         All arrivals of a step are handled together and their entry points are checked only
         against pedestrians still walking, the robot and the entries already placed: a walker
         waiting at one end is about to leave it, and counting it would deadlock two arrivals
-        that wait for each other's spot at opposite ends.
+        that wait for each other's spot at opposite ends. `arrived` is the arrival mask if the
+        caller has it. Returns whether anyone was moved.
         """
         crowd, flow = self.crowd, self.flow
-        arrived = np.linalg.norm(crowd.goals - crowd.positions, axis=1) <= flow.arrive_tolerance
+        if arrived is None:
+            arrived = np.linalg.norm(crowd.goals - crowd.positions, axis=1) <= flow.arrive_tolerance
         if not arrived.any():
-            return
+            return False
+        moved = False
         blockers = [crowd.positions[~arrived], self.robot_state.position[None]]
         for i in np.flatnonzero(arrived):
             others = np.vstack(blockers)
@@ -347,7 +388,9 @@ class SocialNavigation(base.Task):
                 if np.min(np.linalg.norm(others - start, axis=1)) >= flow.min_gap:
                     crowd.teleport(int(i), start, goal)
                     blockers.append(start[None])
+                    moved = True
                     break
+        return moved
 
     def _write_mocap(self, physics) -> None:
         if self.num_pedestrians:

@@ -337,3 +337,23 @@ def test_analyse_only_reads_finished_runs_and_notes_the_rest(
     summary = json.loads((tmp_path / "summary.json").read_text())["summary"]
     assert summary["residual"][TASK]["seeds"] == [0] and summary["policy_decorator"] == {}
     assert result["orderings"][TASK]["b"]["methods"]["residual"]["worst"] == -1.0
+
+
+def test_comparison_from_committed_logs_reproduces_the_committed_tables(tmp_path):
+    """experiments/compare_from_logs.py on the keep-right logs in results/ writes the committed tables,
+    with DSRL's logs taken from either of the two commands that made them (the same runs)."""
+    import runpy
+
+    root = Path(__file__).resolve().parents[1]
+    logs = root / "results/compare/corridor5_keep_right_v0_200ep/logs"
+    dsrl_elsewhere = root / "results/dsrl/qsm_base_noise_bound_1/logs/Corridor5KeepRight"
+    for name, dsrl in (("grid", f"{logs}/dsrl_"), ("dsrl_run", f"{dsrl_elsewhere}/")):
+        out = tmp_path / name
+        argv = ["--episodes", "200", "--window", "50", "--out", str(out),
+                "--source", f"dsrl/Corridor5KeepRight-v0={dsrl}"]
+        argv += [x for m in ("residual", "policy_decorator", "dppo")
+                 for x in ("--source", f"{m}/Corridor5KeepRight-v0={logs}/{m}_")]
+        script = runpy.run_path(str(root / "experiments/compare_from_logs.py"))
+        assert script["main"](argv) == 0
+        for table in ("summary.md", "orderings.md"):
+            assert (out / table).read_text() == (logs.parent / table).read_text(), (name, table)

@@ -988,14 +988,22 @@ def orderings_markdown(result: Mapping[str, Mapping[str, Any]]) -> str:
 def write_outputs(out: Path, methods: Sequence[str], tasks: Sequence[str], seeds: Sequence[int],
                   window: int, episodes: int | None) -> dict[str, Any]:
     """Analyse the finished runs under `out` and write the figure, summary and orderings."""
-    from socnav_mj.eval.plots import plot_method_comparison
-    from socnav_mj.pipeline.common import atomic_write_json
-
     analyses, notes = analyse_grid(out, methods, tasks, seeds, window, episodes)
     if not any(analyses[m] for m in methods):
         raise CompareError(f"no finished run under {out} for methods {list(methods)}, tasks "
                            f"{list(tasks)}, seeds {list(seeds)}" + (f" ({'; '.join(notes)})"
                                                                     if notes else ""))
+    return write_comparison(out, analyses, notes, methods, tasks, seeds, window, episodes)
+
+
+def write_comparison(out: Path, analyses: Mapping[str, Mapping[str, Any]], notes: list[str],
+                     methods: Sequence[str], tasks: Sequence[str], seeds: Sequence[int],
+                     window: int, episodes: int | None) -> dict[str, Any]:
+    """Fig. per_eval_sim, `summary.{json,md}` and `orderings.{json,md}` from analyses ({method:
+    {task: analyse_run(...)}}), wherever those came from (a grid, or logs kept in results/)."""
+    from socnav_mj.eval.plots import plot_method_comparison
+    from socnav_mj.pipeline.common import atomic_write_json
+
     summary = {m: {t: summarise(r) for t, r in analyses[m].items()} for m in methods}
     for t in tasks:
         sums = {c for m in methods for c in summary[m].get(t, {}).get("base_checksums", [])}
@@ -1003,6 +1011,7 @@ def write_outputs(out: Path, methods: Sequence[str], tasks: Sequence[str], seeds
             notes.append(f"{t}: runs used different bases (checksums {sorted(sums)}); the paired "
                          "differences stay valid per run, the methods' curves start from different bases")
     order = orderings(summary, tasks)
+    out.mkdir(parents=True, exist_ok=True)
     figs = plot_method_comparison(analyses, out / "per_eval_sim.png", tasks=tasks)
     meta = {"methods": list(methods), "tasks": list(tasks), "seeds": list(seeds), "window": window,
             "episodes": episodes, "notes": notes}

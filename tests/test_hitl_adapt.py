@@ -17,6 +17,7 @@ import pytest
 import torch
 
 from socnav_mj.cli import build_parser
+from socnav_mj.cli import main as cli_main
 from socnav_mj.diffusion import DiffusionConfig, DiffusionPolicy
 from socnav_mj.hitl import cli as hitl_cli
 from socnav_mj.hitl.safety import HitlFault
@@ -87,29 +88,32 @@ def reference(files, tmp_path_factory) -> dict[str, Path]:
 
 
 class PausingLink(InProcessLink):
-    """The stand-in of `make_link`, whose odometry stops `after` link seconds into this process."""
+    """The stand-in of `make_link`, whose odometry stops `after` link seconds after the link's
+    first wait (after a resume's restore: from the restored time)."""
 
-    def __init__(self, base, after: float) -> None:
+    def __init__(self, base, after: float, budget: list[int]) -> None:
         super().__init__(base)
-        self.after, self.at = after, None
+        self.after, self.at, self.budget = after, None, budget
 
     def wait_until(self, t: float, timeout_wall: float = 5.0) -> bool:
         if self.at is None:
             self.at = self.now() + self.after
         ok = super().wait_until(t, timeout_wall)
-        if self.now() >= self.at:
+        if self.now() >= self.at and self.budget[0] > 0 and not self.base.odometry_paused:
+            self.budget[0] -= 1
             self.base.odometry_paused = True
         return ok
 
 
-def pausing(monkeypatch: pytest.MonkeyPatch, after: float) -> None:
-    make = hitl_cli.make_link
+def pausing(monkeypatch: pytest.MonkeyPatch, after: float, times: int = 1) -> None:
+    """`make_link` builds links whose odometry pauses; `times` pauses in all."""
+    make, budget = hitl_cli.make_link, [times]
     monkeypatch.setattr(hitl_cli, "make_link",
-                        lambda *a, **k: PausingLink(make(*a, **k).base, after))
+                        lambda *a, **k: PausingLink(make(*a, **k).base, after, budget))
 
 
-def test_dsrl_resumed_after_two_faults_equals_the_uninterrupted_run(
-        files, reference, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_dsrl_resumed_after_three_faults_equals_the_uninterrupted_run(
+        files, reference, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
     out = tmp_path / "run"
     seed_dir = out / "seed_0"
     with monkeypatch.context() as m:
@@ -121,13 +125,17 @@ def test_dsrl_resumed_after_two_faults_equals_the_uninterrupted_run(
         with pytest.raises(HitlFault, match="stale_odometry") as err:
             run(files, out, "dsrl", "--resume")
         assert err.value.event.episode == 1
-    assert (seed_dir / "void_1" / "config.json").exists()  # the void start's files, kept
-    assert load_checkpoint(seed_dir / "checkpoint.pt", adapt_mod.CHECKPOINT_FORMAT)["episode"] == 1
-    result = run(files, out, "dsrl", "--resume")
-    assert result["runs"][0]["episodes"] == EPISODES
+        assert (seed_dir / "void_1" / "config.json").exists()  # the void start's files, kept
+        assert load_checkpoint(seed_dir / "checkpoint.pt",
+                               adapt_mod.CHECKPOINT_FORMAT)["episode"] == 1
+        pausing(m, 3.0)  # once more, in pair 1: the command line resumes by itself this time
+        assert cli_main(argv(files, out, "dsrl", "--resume", "--max-faults", "1", "--json")) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["faults_resumed"] == 1 and result["runs"][0]["episodes"] == EPISODES
     assert_same_run(reference["dsrl"], seed_dir)
     faults = [json.loads(x) for x in (seed_dir / "faults.jsonl").read_text().splitlines()]
     assert [(f["reason"], f["episode"]) for f in faults] == [("stale_odometry", 0),
+                                                             ("stale_odometry", 1),
                                                              ("stale_odometry", 1)]
     timing = json.loads((seed_dir / "link_timing.json").read_text())
     assert timing["train"]["episodes"] == EPISODES and timing["base"]["episodes"] == EPISODES
@@ -137,20 +145,22 @@ def test_dsrl_resumed_after_two_faults_equals_the_uninterrupted_run(
 def test_policy_decorator_sigterm_then_resume_equals_the_uninterrupted_run(
         files, reference, tmp_path: Path) -> None:
     out = tmp_path / "run"
-    log = out / "seed_0" / "episodes.csv"
+    log, ckpt = out / "seed_0" / "episodes.csv", out / "seed_0" / "checkpoint.pt"
     cmd = [sys.executable, "-m", "socnav_mj.cli", *argv(files, out, "policy_decorator")]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=dict(os.environ, OMP_NUM_THREADS="1"))
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
-        if log.exists() and len(log.read_text().splitlines()) >= 2:  # one episode logged
+        # episode 0 checkpointed and episode 1's training row logged: the signal lands in pair 1
+        if ckpt.exists() and log.exists() and len(log.read_text().splitlines()) >= 3:
             break
         time.sleep(0.02)
     assert proc.poll() is None, f"the run ended before the signal: {proc.communicate()[1][-2000:]}"
     proc.send_signal(signal.SIGTERM)
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM, stderr[-2000:]
-    assert "--resume" in stderr and len(rows(log)) < EPISODES
+    assert "--resume" in stderr and len(rows(log)) < EPISODES + (1 if "void" in stderr else 0)
+    assert load_checkpoint(ckpt, adapt_mod.CHECKPOINT_FORMAT)["episode"] >= 1
     run(files, out, "policy_decorator", "--resume")
     assert_same_run(reference["policy_decorator"], out / "seed_0")
 

@@ -239,6 +239,8 @@ def _command_line(args: argparse.Namespace) -> list[str]:
     if args.link == "dds":
         cmd += ["--domain-id", str(args.domain_id), "--interface", str(args.interface)]
     cmd += [x for o in args.set for x in ("--set", o)]
+    cmd += ["--traj-window", str(args.traj_window), "--threads", str(args.threads)]
+    cmd += ["--max-faults", str(args.max_faults)] * (args.max_faults > 0)
     return cmd + ["--record"] * args.record
 
 
@@ -305,23 +307,18 @@ def run_adapt(args: argparse.Namespace, *, progress: bool = True) -> dict[str, A
 
 def cmd_adapt(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
-    try:
-        result = run_adapt(args, progress=not args.no_progress)
-    except HitlFault as fault:
-        ev = fault.event
-        signum = None
-        if ev.reason == "signal":
-            from socnav_mj.hitl.safety import SIGNALS
-
-            signum = SIGNALS.received
-        print(f"socnav-mj hitl adapt: {fault}", file=sys.stderr)
-        stop = (f"{ev.time_to_stop:.2f} s" if ev.time_to_stop is not None else "not observed")
-        print(f"socnav-mj hitl adapt: base stopped (time to stop {stop}); episode {ev.episode} "
-              f"({ev.role}) is void and logged in faults.jsonl; every finished episode is "
-              f"checkpointed. Fix the cause, then {_resume_hint(args)}", file=sys.stderr)
-        if args.json:
-            print(json.dumps({"fault": ev.to_dict(), "out": str(args.out)}))
-        return 128 + signum if signum else FAULT_EXIT
+    faults = 0
+    while True:
+        try:
+            result = run_adapt(args, progress=not args.no_progress)
+            break
+        except HitlFault as fault:
+            if fault.reason == "signal" or faults >= args.max_faults:
+                return _report_fault(args, fault)
+            faults += 1
+            print(f"socnav-mj hitl adapt: {fault}; resuming ({faults} of --max-faults "
+                  f"{args.max_faults})", file=sys.stderr)
+            args.resume = True
     if result.get("stopped_by_signal"):
         print(f"socnav-mj hitl adapt: stopped by signal {result['stopped_by_signal']}; "
               f"checkpoint written. {_resume_hint(args)}", file=sys.stderr)
@@ -329,6 +326,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
             print(json.dumps(result))
         return 128 + int(result["stopped_by_signal"])
     result["wall_s"] = round(time.perf_counter() - t0, 3)
+    result["faults_resumed"] = faults
     result["link_timing"] = {f"seed_{s}": timing_summary(Path(args.out) / f"seed_{s}")
                              for s in args.seeds}
     if args.json:
@@ -337,9 +335,27 @@ def cmd_adapt(args: argparse.Namespace) -> int:
         from socnav_mj.eval.protocol import format_final
 
         print(f"{args.method} on {result.get('task')} over the {args.link} link, seeds "
-              f"{args.seeds} -> {args.out}")
+              f"{args.seeds} -> {args.out}" + (f" ({faults} faults resumed)" if faults else ""))
         print(format_final(result))
     return 0
+
+
+def _report_fault(args: argparse.Namespace, fault: HitlFault) -> int:
+    """Say what stopped the run and how to continue it; the exit status."""
+    ev = fault.event
+    signum = None
+    if ev.reason == "signal":
+        from socnav_mj.hitl.safety import SIGNALS
+
+        signum = SIGNALS.received
+    print(f"socnav-mj hitl adapt: {fault}", file=sys.stderr)
+    stop = (f"{ev.time_to_stop:.2f} s" if ev.time_to_stop is not None else "not observed")
+    print(f"socnav-mj hitl adapt: base stopped (time to stop {stop}); episode {ev.episode} "
+          f"({ev.role}) is void and logged in faults.jsonl; every finished episode is "
+          f"checkpointed. Fix the cause, then {_resume_hint(args)}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"fault": ev.to_dict(), "out": str(args.out)}))
+    return 128 + signum if signum else FAULT_EXIT
 
 
 def _resume_hint(args: argparse.Namespace) -> str:
@@ -387,6 +403,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     ad.add_argument("--traj-window", type=nonneg_int, default=100,
                     help="record trajectories (adapted and base) of the last N episodes")
     ad.add_argument("--threads", type=positive_int, default=1, help="torch threads (1: reproducible)")
+    ad.add_argument("--max-faults", type=nonneg_int, default=0,
+                    help="resume automatically after up to N faults (signals always stop); for "
+                         "the stand-in: a real base should be looked at after a fault (default 0)")
     ad.add_argument("--json", action="store_true")
     ad.add_argument("--no-progress", action="store_true")
     ad.set_defaults(func=cmd_adapt)

@@ -33,6 +33,10 @@ goal. Why 3/4: docs/hitl.md.
 4. At the tick, the newest odometry (with its stamp) is the robot's state; the task's
    `after_step` computes clearance, success, convention and reward.
 
+The first tick is the first command: between `reset` and the first `step` the robot stands at
+the start and the crowd is frozen, so a policy's start-up time costs nothing. A command that
+goes out more than `max_command_delay` periods after its tick is a fault (`overrun`).
+
 Markers (pedestrians green, the robot blue, the goal red) go out through `link.show`, the status
 through `link.report`, and with a recorder every command, odometry sample, marker set and status
 is written to the episode's MCAP file.
@@ -448,6 +452,11 @@ class HitlEnv(gymnasium.Env):
             raise ValueError(f"action must have shape (2,), got shape {a.shape}")
         if not np.all(np.isfinite(a)):
             return self._on_fault("bad_command", f"action {a.tolist()} is not finite (NaN or inf)")
+        if task.step_count == 0:
+            # the episode's clock starts with its first command: until then the robot is at rest
+            # and the crowd frozen, so the reset's observation holds however long the policy took
+            self._tick = timing.start_link = link.now()
+            timing.last_wall = time.perf_counter()
         task.before_step(a, self.physics)  # clip and scale to the base's speed, step the crowd
         yaw_err = wrap(self.robot.start[1] - task.robot_state.yaw)
         rs = self.settings.robot

@@ -8,7 +8,8 @@ The process runs `SimulatedBase` (the MuJoCo rover, no rendering) in steps of on
 (10 ms of simulated time at `--clock-rate 100`): it takes the newest cmd_vel, steps the physics
 (firmware, watchdog and odometry sampling on their own ticks), publishes the odometry samples
 whose delivery time has come and then `/clock`, and sleeps until the wall clock catches up with
-`simulated time / time_scale`. Everything on the learner's side runs on that `/clock` (the link
+`simulated time / time_scale`; when it falls more than 20 ms behind it goes on from there (a
+"slip", counted) rather than racing to catch up, so the link clock never runs faster than asked. Everything on the learner's side runs on that `/clock` (the link
 clock), so a time-scaled run behaves like a real-time one, only faster, as long as the learner
 keeps up (its inference time counts `time_scale` times on the link clock; `hitl adapt` measures
 it). When the process cannot keep up with `--time-scale` it runs as fast as it can and reports
@@ -40,6 +41,9 @@ from socnav_mj.argtypes import nonneg_int, positive_float
 from socnav_mj.hitl.link import VelocityCommand
 from socnav_mj.hitl.sim import BaseConfig, SimulatedBase
 
+#: wall seconds behind schedule after which the schedule restarts from now (a slip) instead of
+#: running flat out to catch up, which would make the link clock race ahead of the learner
+MAX_LAG = 0.02
 #: after a stop signal, the rover is stepped until at rest, at most this long (simulated s)
 STOP_TIMEOUT = 2.0
 STOP_SPEED = 0.01
@@ -89,6 +93,7 @@ def run_standin(base_config: BaseConfig, dds_config: Any, *, time_scale: float =
                          f"physics steps ({base.dt} s)")
     endpoint = DdsBaseEndpoint(dds_config)
     lag_max = 0.0
+    slips = 0
     published = 0
     stopped_at_rest = None
     with _Signals() as sig:
@@ -96,6 +101,7 @@ def run_standin(base_config: BaseConfig, dds_config: Any, *, time_scale: float =
               f"{dds_config.network_interface!r}), dynamics {base_config.dynamics!r}, time scale "
               f"{time_scale:g}", file=log, flush=True)
         wall0, sim0 = time.monotonic(), base.time
+        wall_start = wall0
         try:
             while sig.stop is None and (duration is None or base.time < duration - 1e-9):
                 base.odometry_paused = sig.pause
@@ -111,11 +117,13 @@ def run_standin(base_config: BaseConfig, dds_config: Any, *, time_scale: float =
                 delay = wall0 + (base.time - sim0) / time_scale - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
-                else:
+                elif -delay > MAX_LAG:  # fell behind: go on from here, never rush to catch up
                     lag_max = max(lag_max, -delay)
+                    slips += 1
+                    wall0, sim0 = time.monotonic(), base.time
         finally:
-            wall = time.monotonic() - wall0
-            sim = base.time - sim0
+            wall = time.monotonic() - wall_start
+            sim = base.time
             # clean exit: wheels to zero, and the rover stepped until it is at rest
             base.command(VelocityCommand.stop())
             base.odometry_paused, base.extra_latency = False, 0.0
@@ -132,7 +140,7 @@ def run_standin(base_config: BaseConfig, dds_config: Any, *, time_scale: float =
     return {
         "stopped_by_signal": sig.stop, "sim_s": round(sim, 3), "wall_s": round(wall, 3),
         "time_scale": time_scale, "achieved_scale": round(sim / wall, 3) if wall > 0 else None,
-        "max_lag_wall_s": round(lag_max, 4), "odometry_published": published,
+        "max_lag_wall_s": round(lag_max, 4), "slips": slips, "odometry_published": published,
         "at_rest_after_stop": stopped_at_rest is not None,
         "final_speed": round(base.speed(), 4), **base.stats,
         "config": asdict(base_config),

@@ -169,3 +169,23 @@ def test_a_scale_that_does_not_fit_the_area_is_refused() -> None:
         HitlEnv("Corridor5KeepLeft", settings=settings)
     cfg = hitl_task_config("Corridor5KeepLeft", SETTINGS)
     assert cfg.max_speed == 0.5 and cfg.extras["hitl"]["scale"] == SETTINGS.area.scale
+
+
+def test_an_episode_is_recorded_and_a_void_one_keeps_its_recording(tmp_path) -> None:
+    pytest.importorskip("mcap")
+    from socnav_mj.hitl.recording import read_episode, read_metadata
+
+    e = HitlEnv("Corridor5KeepLeft", log_dir=tmp_path, role="train", record=True)
+    e.reset(seed=0)
+    for _ in range(4):
+        e.step(np.array([0.0, 1.0]))
+    e.step(np.array([math.nan, 0.0]))  # a fault: the file is kept under a name that says so
+    path = tmp_path / "recordings" / "train_00000_fault_bad_command.mcap"
+    topics = read_episode(path)
+    assert read_metadata(path)["socnav"]["seed"] == "0"
+    commands = [c for _, c in topics["/cmd_vel"]]
+    assert len(commands) > 4 and (commands[-1].vx, commands[-1].vy) == (0.0, 0.0)  # the stops too
+    # the odometry the learner saw: the newest sample at each 20 ms check
+    assert len(topics["/odom"]) >= 0.8 * 4 * 0.25 * SETTINGS.standin.odom_rate
+    assert len(topics["/socnav/markers"]) == 5  # the start and each step
+    assert topics["/socnav/status"][-1][1].state == "fault"

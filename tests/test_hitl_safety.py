@@ -145,6 +145,19 @@ def test_a_nan_action_stops_the_base_at_once(tmp_path: Path, latch: SignalLatch)
     assert env.link.base.speed() < 0.02
 
 
+def test_a_learner_that_misses_a_control_period_is_an_overrun(tmp_path: Path,
+                                                               latch: SignalLatch) -> None:
+    env = injected(99.0, None, tmp_path, latch)
+    drive(env, 3)
+    sent = len(env.link.sent)
+    env.link.base.advance_to(env.link.now() + 0.3)  # the learner stalls: the base runs on
+    _, _, terminated, _, info = env.step(SIDEWAYS)
+    assert terminated and info["fault"] == "overrun"
+    late = list(env.link.sent)[sent:]
+    assert late and all((c.vx, c.vy) == (0.0, 0.0) for _, c in late)  # the late command never left
+    assert env.link.base.speed() < 0.02
+
+
 def test_leaving_the_area_ends_the_episode_and_stops_the_base(tmp_path: Path,
                                                              latch: SignalLatch) -> None:
     env = injected(99.0, None, tmp_path, latch)

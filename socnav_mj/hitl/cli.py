@@ -53,8 +53,10 @@ FAULT_EXIT = 3
 
 
 def make_link(kind: str, settings: HitlSettings, seed: int = 0, domain_id: int = 0,
-              interface: str | None = "lo", wait_s: float = 10.0) -> BaseLink:
-    """An in-process stand-in (seeded by the run seed) or a DDS link to a running base."""
+              interface: str | None = "lo", wait_s: float = 10.0,
+              **dds: Any) -> BaseLink:
+    """An in-process stand-in (seeded by the run seed) or a DDS link to a running base
+    (`dds`: more `DdsConfig` fields, e.g. topic names, use_sim_time)."""
     if kind == "inprocess":
         from socnav_mj.hitl.sim import BaseConfig, InProcessLink, SimulatedBase
 
@@ -63,7 +65,7 @@ def make_link(kind: str, settings: HitlSettings, seed: int = 0, domain_id: int =
     if kind == "dds":
         from socnav_mj.hitl.dds import DdsConfig, DdsLink
 
-        link = DdsLink(DdsConfig(domain_id=domain_id, network_interface=interface))
+        link = DdsLink(DdsConfig(domain_id=domain_id, network_interface=interface, **dds))
         try:
             link.wait_for_base(timeout_wall=wait_s)
         except BaseException:
@@ -205,8 +207,14 @@ def timing_summary(seed_dir: Path) -> dict[str, Any]:
 
 def _record(hs: HitlSettings, args: argparse.Namespace) -> dict[str, Any]:
     return {"settings": hs.to_dict(), "link": args.link,
-            "dds": {"domain_id": args.domain_id, "interface": args.interface}
+            "dds": {"domain_id": args.domain_id, "interface": args.interface, **_dds_fields(args)}
             if args.link == "dds" else None}
+
+
+def _dds_fields(args: argparse.Namespace) -> dict[str, Any]:
+    """The DdsConfig fields the command line sets besides domain and interface."""
+    return {"cmd_vel_topic": args.cmd_vel_topic, "odom_topic": args.odom_topic,
+            "use_sim_time": not args.wall_clock}
 
 
 def _check_record(seed_dir: Path, record: dict[str, Any], resume: bool) -> None:
@@ -237,7 +245,9 @@ def _command_line(args: argparse.Namespace) -> list[str]:
                         ("--update-schedule", args.update_schedule), ("--window", args.window)):
         cmd += [flag, str(value)] if value is not None else []
     if args.link == "dds":
-        cmd += ["--domain-id", str(args.domain_id), "--interface", str(args.interface)]
+        cmd += ["--domain-id", str(args.domain_id), "--interface", str(args.interface),
+                "--cmd-vel-topic", args.cmd_vel_topic, "--odom-topic", args.odom_topic]
+        cmd += ["--wall-clock"] * args.wall_clock
     cmd += [x for o in args.set for x in ("--set", o)]
     cmd += ["--traj-window", str(args.traj_window), "--threads", str(args.threads)]
     cmd += ["--max-faults", str(args.max_faults)] * (args.max_faults > 0)
@@ -266,7 +276,8 @@ def run_adapt(args: argparse.Namespace, *, progress: bool = True) -> dict[str, A
     shared = None
     if args.link == "dds":
         shared = make_link("dds", hs, domain_id=args.domain_id,
-                           interface=None if args.interface == "auto" else args.interface)
+                           interface=None if args.interface == "auto" else args.interface,
+                           **_dds_fields(args))
     result: dict[str, Any] = {}
     try:
         for s in args.seeds:
@@ -395,6 +406,12 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                          "(the stand-in process or a real one) over ROS 2's DDS")
     ad.add_argument("--domain-id", type=nonneg_int, default=0, help="DDS domain (ROS_DOMAIN_ID)")
     ad.add_argument("--interface", default="lo", help="DDS network interface ('auto': Cyclone picks)")
+    ad.add_argument("--cmd-vel-topic", default="cmd_vel", help="the base's velocity command topic")
+    ad.add_argument("--odom-topic", default="odom",
+                    help="the base's odometry topic (nav_msgs/Odometry, e.g. a localised pose)")
+    ad.add_argument("--wall-clock", action="store_true",
+                    help="the base publishes no /clock: the link clock is this machine's wall "
+                         "clock (synchronise it with the base's, e.g. chrony)")
     ad.add_argument("--record", action="store_true",
                     help="write every episode to seed_<s>/recordings/<role>_<episode>.mcap")
     ad.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

@@ -289,6 +289,7 @@ class HitlEnv(gymnasium.Env):
             max_yaw_rate=settings.robot.max_yaw_rate, frame=self.frame, area=self.area,
             radius=config.radius, stop_speed=sf.stop_speed, stop_timeout=sf.stop_timeout,
             signals=signals)
+        self.safety.on_send = self._on_send
         self.signals = signals
         self.on_fault = on_fault
         self.log_dir = Path(log_dir) if log_dir is not None else None
@@ -377,8 +378,11 @@ class HitlEnv(gymnasium.Env):
 
     def _send(self, cmd: VelocityCommand) -> None:
         self.safety.send(cmd)
+
+    def _on_send(self, t: float, cmd: VelocityCommand) -> None:
+        """Every command that went out (the safety layer's stops too) goes into the recording."""
         if self._recorder is not None:
-            self._recorder.command(self.link.now(), cmd)
+            self._recorder.command(t, cmd)
 
     # -- gymnasium API ----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -401,6 +405,7 @@ class HitlEnv(gymnasium.Env):
             self._drive_back()
         except HitlFault as fault:
             self._log_fault(fault.event)
+            self._report_fault(fault.event)
             self._write_timing(fault=fault.reason)
             raise
         except BaseException as exc:
@@ -465,17 +470,17 @@ class HitlEnv(gymnasium.Env):
         reason = self.safety.command_fault(cmd)
         if reason is not None:
             return self._on_fault("bad_command", reason)
+        late = link.now() - self._tick
+        if late > self.settings.safety.max_command_delay * self.control_dt:
+            return self._on_fault("overrun", (
+                f"the command for the tick at {self._tick:.3f} s was ready {late:.3f} s late: the "
+                f"learner missed a control period (time scale too high, or a stall); not sent"))
         try:
             self._send(cmd)
         except Exception as exc:  # LinkError, or a link that refuses the command
             return self._on_fault("link_down", f"sending the command failed: {exc}")
         t_sent = link.now()
         timing.cmd_latency.append(t_sent - self._tick)
-        late = t_sent - self._tick
-        if late > self.settings.safety.max_command_delay * self.control_dt:
-            return self._on_fault("overrun", (
-                f"the command for the tick at {self._tick:.3f} s went out {late:.3f} s late: the "
-                f"learner missed a control period (time scale too high, or a stall)"))
         if timing.first_cmd is None:
             timing.first_cmd = (t_sent, math.hypot(cmd.vx, cmd.vy))
         next_tick = self._tick + self.control_dt
@@ -519,7 +524,8 @@ class HitlEnv(gymnasium.Env):
         info = self._info(odom)
         if terminated or truncated:
             self._end_episode(info)
-        self._publish("episode" if not self._episode_over else "idle", odom)
+        state = "episode" if not self._episode_over else "stopped" if self._left_area else "idle"
+        self._publish(state, odom)
         return self._obs(), float(task.reward), terminated, truncated, info
 
     def _response(self, odom: Odometry | None) -> None:
@@ -539,7 +545,7 @@ class HitlEnv(gymnasium.Env):
         self._episode_over = True
         with contextlib.suppress(Exception):
             if self.link.alive():
-                self.link.send(VelocityCommand.stop())  # every episode ends with the base stopped
+                self.safety.send(VelocityCommand.stop())  # every episode ends with the base stopped
         self.safety.latched = True
         self._write_timing(fault=info.get("fault") or "")
         self._close_recorder(fault=info.get("fault"))
@@ -551,6 +557,7 @@ class HitlEnv(gymnasium.Env):
         self._tag(event)
         self._fault = event
         self._log_fault(event)
+        self._report_fault(event)
         info = self._info(self.link.latest() if self.link.alive() else None)
         info.update(is_success=False, collision=False, timeout=False)
         self._episode_over = True
@@ -561,6 +568,13 @@ class HitlEnv(gymnasium.Env):
                                    f"{self._seed}) at step {self.task.step_count}: {reason}: "
                                    f"{detail}")
         return self._obs(), 0.0, True, False, info
+
+    def _report_fault(self, event: StopEvent) -> None:
+        """The fault on the status topic (an operator's RViz2/Foxglove shows why it stopped)."""
+        with contextlib.suppress(Exception):
+            if self.link.alive():
+                self.link.report(Status(self.link.now(), "fault", self._episode,
+                                        f"{event.reason}: {event.detail}"))
 
     # -- the drive-back ---------------------------------------------------------------------------
     def _drive_back(self) -> None:

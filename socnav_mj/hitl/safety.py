@@ -36,6 +36,7 @@ import math
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from types import FrameType
 from typing import Any
@@ -180,6 +181,8 @@ class SafetyMonitor:
         self.latched = False
         self.events: list[StopEvent] = []
         self._armed_at = -math.inf
+        #: called with (link time, command) after every command that went out (recordings)
+        self.on_send: Callable[[float, VelocityCommand], None] | None = None
 
     # -- arming ---------------------------------------------------------------------------------
     def rearm(self) -> None:
@@ -234,7 +237,12 @@ class SafetyMonitor:
         if self.latched and moving:
             raise RuntimeError("the base was stopped by the safety layer; only a new episode "
                                "(reset) may move it again")
+        self._send(cmd)
+
+    def _send(self, cmd: VelocityCommand) -> None:
         self.link.send(cmd)
+        if self.on_send is not None:
+            self.on_send(self.link.now(), cmd)
 
     def stop(self, reason: str, detail: str) -> StopEvent:
         """Command zero velocity now, latch, and wait (bounded) to see the robot at rest."""
@@ -246,7 +254,7 @@ class SafetyMonitor:
         speed = math.hypot(odom.vx, odom.vy) if odom is not None else None
         t_command = None
         try:
-            link.send(VelocityCommand.stop())
+            self._send(VelocityCommand.stop())
             t_command = link.now()
         except LinkError:
             pass
@@ -260,7 +268,7 @@ class SafetyMonitor:
                                    timeout_wall=self.clock_timeout_wall):
                 break
             try:
-                link.send(VelocityCommand.stop())  # keep commanding zero, never rely on one message
+                self._send(VelocityCommand.stop())  # keep commanding zero, never one message only
             except LinkError:
                 break
             odom = link.latest()
@@ -277,7 +285,7 @@ class SafetyMonitor:
         try:
             t_detect = self.link.now()
             if self.link.alive():
-                self.link.send(VelocityCommand.stop())
+                self._send(VelocityCommand.stop())
                 t_command = self.link.now()
         except Exception:  # noqa: BLE001 - a stop on the way out must not mask the cause
             t_detect = math.nan

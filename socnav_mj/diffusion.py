@@ -42,6 +42,8 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from socnav_mj.nets.noise import randint, randn
+
 __all__ = [
     "CHECKPOINT_FORMAT",
     "CHECKPOINT_VERSION",
@@ -198,6 +200,15 @@ class DiffusionConfig:
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"mish": nn.Mish, "silu": nn.SiLU}
 
 
+def _act_inplace(layer: nn.Module, x: Tensor) -> Tensor:
+    """`layer(x)` computed into x for the activations we build (bit-identical: the same kernels)."""
+    if isinstance(layer, nn.SiLU):
+        return nn.functional.silu(x, inplace=True)
+    if isinstance(layer, nn.Mish):
+        return nn.functional.mish(x, inplace=True)
+    return layer(x)
+
+
 class ActionNormalizer(nn.Module):
     """Affine map between env actions in [low, high] and the model's [−1, 1] (needed for x0 clipping)."""
 
@@ -252,8 +263,17 @@ class Denoiser(nn.Module):
         return self.in_c(cond)
 
     def forward_features(self, x_t: Tensor, features: Tensor) -> Tensor:
-        """x_t (N, A), features (N, H) = time + cond parts -> ε̂ (N, A)."""
-        return self.trunk(self.in_x(x_t) + features)
+        """x_t (N, A), features (N, H) = time + cond parts -> ε̂ (N, A).
+
+        Without autograd (decoding) the activations work in place on each Linear's output: the same
+        numbers, one (N, H) allocation fewer per layer and step.
+        """
+        h = self.in_x(x_t).add_(features) if not torch.is_grad_enabled() else self.in_x(x_t) + features
+        if torch.is_grad_enabled():
+            return self.trunk(h)
+        for layer in self.trunk:
+            h = layer(h) if isinstance(layer, nn.Linear) else _act_inplace(layer, h)
+        return h
 
     def forward(self, x_t: Tensor, t: Tensor, cond: Tensor) -> Tensor:
         """x_t (B, A), t (B,) int64, cond (B, C) -> ε̂ (B, A)."""
@@ -306,6 +326,7 @@ class DiffusionPolicy(nn.Module):
             _ddim0_coefficients(float(ab), float(abp), cfg.use_clipped_model_output)
             for ab, abp in zip(self.ddim_ab, self.ddim_ab_prev, strict=True)
         ]
+        self._time_cache: tuple[tuple[Any, ...], Tensor] | None = None  # see _time_features
 
     # ------------------------------------------------------------------ properties / helpers
     @property
@@ -330,13 +351,28 @@ class DiffusionPolicy(nn.Module):
     def _initial_noise(self, cond: Tensor, noise: Tensor | None, generator: torch.Generator | None) -> Tensor:
         batch = cond.shape[0]
         if noise is None:
-            noise = torch.randn(batch, self.action_dim, generator=generator, device=cond.device)
+            noise = randn((batch, self.action_dim), generator, cond.device)
         self._check_noise(noise, batch)
         return noise.to(dtype=cond.dtype, device=cond.device)
 
     def _step_features(self, cond: Tensor) -> tuple[Tensor, Tensor]:
         """Per-call precompute: cond part (B, H) and the K DDIM time parts (K, H) of the first layer."""
-        return self.denoiser.cond_features(cond), self.denoiser.time_features(self.ddim_t)
+        return self.denoiser.cond_features(cond), self._time_features()
+
+    def _time_features(self) -> Tensor:
+        """The K DDIM time parts (K, H) of the first layer. For frozen weights (the base of every
+        adaptation method) a constant, so computed once and reused while the weights stay those it was
+        computed from (the key holds each weight's storage and in-place version, which
+        load_state_dict or .to() move on); weights that train (a fine-tuned copy, distillation) are
+        recomputed every call, as an optimiser may change them in place. The same numbers either way."""
+        params = (*self.denoiser.time_mlp.parameters(), self.denoiser.in_t.weight)
+        if any(p.requires_grad for p in params):
+            return self.denoiser.time_features(self.ddim_t)
+        key = (self.ddim_t.device, *((p.data_ptr(), p._version, p.dtype) for p in params))
+        if self._time_cache is None or self._time_cache[0] != key:
+            with torch.inference_mode(False), torch.no_grad():  # a normal tensor, usable anywhere
+                self._time_cache = (key, self.denoiser.time_features(self.ddim_t))
+        return self._time_cache[1]
 
     def _step(self, x: Tensor, features: Tensor, k: int | Tensor, eta: float) -> tuple[Tensor, Tensor]:
         """DDIM step index k (0 = noisiest) on rows x (N, A) with first-layer features (N, H).
@@ -367,8 +403,8 @@ class DiffusionPolicy(nn.Module):
         cond = self.encode(obs)  # (B, C)
         x0 = self.normalizer.normalize(actions.to(cond.dtype))  # (B, A)
         batch = x0.shape[0]
-        t = torch.randint(0, self.config.num_train_timesteps, (batch,), generator=generator, device=x0.device)
-        eps = torch.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
+        t = randint(0, self.config.num_train_timesteps, (batch,), generator, x0.device)
+        eps = randn(x0.shape, generator, x0.device, x0.dtype)
         ab = self.alphas_cumprod[t][:, None]  # (B, 1)
         x_t = ab.sqrt() * x0 + (1.0 - ab).sqrt() * eps
         return torch.mean((self.denoiser(x_t, t, cond) - eps) ** 2)
@@ -388,8 +424,15 @@ class DiffusionPolicy(nn.Module):
 
     @torch.no_grad()
     def decode(self, cond: Tensor, noise: Tensor) -> Tensor:
-        """a = DP(cond, w) for precomputed cond (B, C): (B, A) env units. Lets callers reuse one encoding."""
-        return self.normalizer.unnormalize(self.decode_chain(cond, noise)[:, -1])
+        """a = DP(cond, w) for precomputed cond (B, C): (B, A) env units. Lets callers reuse one encoding.
+
+        The chain of `decode_chain` without keeping (and stacking) its intermediate latents."""
+        self._check_noise(noise, cond.shape[0])
+        x = noise.to(dtype=cond.dtype, device=cond.device)
+        cond_h, time_h = self._step_features(cond)  # (B, H), (K, H)
+        for k in range(self.num_inference_steps):
+            x = self._deterministic_step(x, cond_h + time_h[k], k)
+        return self.normalizer.unnormalize(x)
 
     @torch.no_grad()
     def sample(self, obs: Obs, noise: Tensor | None = None, generator: torch.Generator | None = None) -> Tensor:
@@ -442,7 +485,7 @@ class DiffusionPolicy(nn.Module):
         chain, logprobs = [x], []
         for k in range(start, self.num_inference_steps if stop is None else stop):
             mean, sigma = self._step(x, cond_h + time_h[k], k, eta)
-            z = torch.randn(x.shape, generator=generator, device=x.device, dtype=x.dtype)
+            z = randn(x.shape, generator, x.device, x.dtype)
             if randn_clip is not None:
                 z = z.clamp(-randn_clip, randn_clip)
             x = mean + sigma.clamp(min=sampling_floor) * z

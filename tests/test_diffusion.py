@@ -233,6 +233,40 @@ def test_deterministic_decoder() -> None:
         policy.sample(obs, noise=torch.zeros(16, 3))
 
 
+def test_frozen_time_features_are_computed_once_and_follow_new_weights() -> None:
+    """A frozen base reuses its K DDIM time features (a constant of the weights) across calls; new
+    weights loaded into it are picked up, and a trainable policy recomputes them every call."""
+    policy = make_policy().freeze()
+    obs, w = obs_batch(8), noise_batch(8)
+    calls = []
+    original = policy.denoiser.time_features
+
+    def counted(t: torch.Tensor) -> torch.Tensor:
+        calls.append(1)
+        return original(t)
+
+    policy.denoiser.time_features = counted  # type: ignore[method-assign]
+    a = policy.sample(obs, noise=w)
+    assert torch.equal(policy.sample(obs, noise=w), a) and len(calls) == 1
+    other = make_policy(seed=4)
+    policy.load_state_dict(other.state_dict())  # copy_ moves every weight's version on
+    assert torch.equal(policy.sample(obs, noise=w), other.freeze().sample(obs, noise=w))
+    assert len(calls) == 2
+    trainable = make_policy()
+    a_t = trainable.sample(obs, noise=w)
+    with torch.no_grad():
+        for p in trainable.denoiser.time_mlp.parameters():
+            p.mul_(1.5)  # an optimiser step: the next decode must see it
+    assert not torch.equal(trainable.sample(obs, noise=w), a_t)
+
+
+def test_decode_is_the_last_entry_of_the_chain() -> None:
+    policy = make_policy().freeze()
+    obs, w = obs_batch(16), noise_batch(16, scale=2.0)
+    cond = policy.encode(obs)
+    assert torch.equal(policy.decode(cond, w), policy.normalizer.unnormalize(policy.decode_chain(cond, w)[:, -1]))
+
+
 def test_encoder_runs_once_per_call() -> None:
     policy = make_policy()
     obs, w = obs_batch(8), noise_batch(8)

@@ -211,3 +211,12 @@ def test_distill_actor_fraction_puts_the_actors_noises_into_the_q_w_rows() -> No
         assert torch.allclose(a_w[0], expect, atol=1e-6)
     with pytest.raises(ValueError, match="distill_actor_fraction"):
         small_cfg(distill_actor_fraction=1.5)
+
+
+def test_zero_distillation_steps_skip_the_noise_critic() -> None:
+    """distill_steps = 0 (allowed by the config) trains Q^A and the actor and leaves Q^w as it is."""
+    agent = DSRLAgent(tiny_base(), small_cfg(distill_steps=0), seed=0)
+    q_w = params(agent.q_w)
+    info = agent.update(filled().sample(32, np.random.default_rng(1)))
+    assert info["noise_critic_loss"] == 0.0 and np.isfinite(info["critic_loss"])
+    assert torch.equal(params(agent.q_w), q_w)

@@ -79,6 +79,7 @@ from socnav_mj.algos.hparams import (
 from socnav_mj.algos.replay import obs_to_torch
 from socnav_mj.diffusion import DiffusionPolicy
 from socnav_mj.nets import GraphEncoder, mlp
+from socnav_mj.nets.noise import randn, randperm
 
 __all__ = ["DPPOAgent", "DPPOConfig", "Rollouts", "ValueCritic", "clip_schedule", "gae"]
 
@@ -190,6 +191,14 @@ class Rollouts:
     terminated: Tensor
     end: Tensor
 
+    def to(self, device: torch.device | str) -> Rollouts:
+        """The same rollouts on `device` (one transfer per field; the CPU's own tensors stay as they are)."""
+        def mv(d: dict[str, Tensor]) -> dict[str, Tensor]:
+            return {k: v.to(device) for k, v in d.items()}
+
+        return Rollouts(mv(self.obs), self.chain.to(device), self.reward.to(device),
+                        mv(self.next_obs), self.terminated.to(device), self.end.to(device))
+
 
 def _unfrozen_copy(dp: DiffusionPolicy) -> DiffusionPolicy:
     """A trainable copy of `dp` (encoder and denoiser); `dp` itself is untouched."""
@@ -231,7 +240,7 @@ class DPPOAgent:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             self.critic = ValueCritic(cfg, robot_dim, ped_dim).to(self.device)
-        self.generator = torch.Generator(self.device).manual_seed(seed)
+        self.generator = torch.Generator().manual_seed(seed)  # on the CPU whatever the device
         self.actor_optim = _adam(self.actor_ft.parameters(), cfg.actor_lr)
         self.critic_optim = _adam(self.critic.parameters(), cfg.critic_lr)
         self.clip = clip_schedule(cfg).to(self.device)  # (K',)
@@ -252,7 +261,7 @@ class DPPOAgent:
         Returns action (B, A), the copy's latents (B, K'+1, A) and their log-probs (B, K') (summed
         over action dims). eta = 0 is the deterministic evaluation chain."""
         n = obs["robot"].shape[0]
-        x = torch.randn(n, self.action_dim, generator=self.generator, device=self.device)
+        x = randn((n, self.action_dim), self.generator, self.device)
         kw = self._sample_kw(eta)
         if self.ft_start > 0:
             _, pre, _ = self.base.sample_with_logprob(obs, x, stop=self.ft_start, **kw)
@@ -287,8 +296,7 @@ class DPPOAgent:
         exactly as DSRLAgent.act_base, so both methods' base episodes are the same)."""
         o, batched = obs_to_torch(obs, self.device)
         n = o["robot"].shape[0]
-        w = torch.randn(n, self.action_dim, generator=self.generator if generator is None else generator,
-                        device=self.device)
+        w = randn((n, self.action_dim), self.generator if generator is None else generator, self.device)
         a = self.base.decode(self.base.encode(o), w).cpu().numpy()
         return a if batched else a[0]
 
@@ -296,6 +304,7 @@ class DPPOAgent:
     def update(self, ro: Rollouts) -> dict[str, float]:
         """One DPPO iteration on the rollouts of whole episodes; returns mean diagnostics."""
         cfg = self.cfg
+        ro = ro.to(self.device)  # rollouts are collected on the CPU: moved once per update
         n = ro.reward.shape[0]
         with torch.no_grad():
             value, next_value = self.critic(ro.obs), self.critic(ro.next_obs)
@@ -308,7 +317,7 @@ class DPPOAgent:
             "actor_loss", "critic_loss", "approx_kl", "clipfrac", "ratio_mean")}
         grad_steps, samples, stop = 0, 0, False
         for _ in range(cfg.update_epochs):
-            perm = torch.randperm(n, generator=self.generator, device=self.device)
+            perm = randperm(n, self.generator, self.device)
             for idx in perm.split(cfg.minibatch_size):
                 obs = {k: v[idx] for k, v in ro.obs.items()}
                 a = adv[idx]

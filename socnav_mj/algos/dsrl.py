@@ -96,15 +96,25 @@ from socnav_mj.algos.hparams import (
     validate_config,
 )
 from socnav_mj.algos.replay import Batch, obs_to_torch
-from socnav_mj.algos.sac_core import SACCore, polyak_update
+from socnav_mj.algos.sac_core import SACCore, polyak_update, scalars
 from socnav_mj.diffusion import DiffusionPolicy
 from socnav_mj.nets import GaussianActor, GraphEncoder, TwinQ, frozen
+from socnav_mj.nets.noise import randn
 
 __all__ = ["DSRLAgent", "DSRLConfig", "BaseChangedError"]
 
 
 class BaseChangedError(RuntimeError):
     """The frozen base policy's parameters changed: every DSRL result would be invalid."""
+
+
+#: replay extras of the base-feature cache: the base's encodings of s and of s'
+BASE_COND, NEXT_BASE_COND = "base_cond", "next_base_cond"
+
+
+def base_feature_extras(base: DiffusionPolicy) -> dict[str, int]:
+    """The replay columns (name -> width) that hold a frozen base's encodings of s and s'."""
+    return {BASE_COND: base.cond_dim, NEXT_BASE_COND: base.cond_dim}
 
 
 def frozen_base(base: Any, device: torch.device) -> DiffusionPolicy:
@@ -218,7 +228,12 @@ class DSRLAgent:
         robot_dim, ped_dim: observation widths.
         seed: network initialisation (the global torch RNG is left alone) and the agent's private
             generator, which draws every actor sample and every distillation noise.
-        device: torch device.
+        device: torch device of every network (the generator stays on the CPU).
+        cache_base_features: the replay stores the base's encodings of s and s' with each transition
+            (`transition_extras`), and an update decodes from them instead of re-encoding s and s'
+            (the base is frozen, so the encoding of a stored observation never changes). The same
+            maths; the stored encodings are computed two rows at a time, the re-encoded ones 2B at a
+            time, and MKL rounds those products differently in the last bits (docs/performance.md).
     """
 
     name = "dsrl"
@@ -232,10 +247,14 @@ class DSRLAgent:
         ped_dim: int = 4,
         seed: int = 0,
         device: str | torch.device = "cpu",
+        cache_base_features: bool = False,
     ) -> None:
         self.cfg = cfg = config if config is not None else DSRLConfig.from_toml()
         self.device = torch.device(device)
         self.base = frozen_base(base, self.device)
+        self.cache_base_features = cache_base_features
+        #: what the adaptation loop stores with each transition (name -> width)
+        self.replay_extras = base_feature_extras(self.base) if cache_base_features else {}
         self.base_checksum = self.base.checksum()
         self.action_dim = self.noise_dim = self.base.action_dim  # w has the action's shape (Ta = 1)
         with torch.random.fork_rng(devices=[]):
@@ -253,7 +272,7 @@ class DSRLAgent:
                 torch.nn.init.constant_(actor.log_std.bias, cfg.init_log_std)
                 torch.nn.init.zeros_(actor.mu.bias)  # centred: |mu| <= ||W_mu|| ~ 0.04 (pnorm)
         self.actor, self.q_a, self.q_w = actor.to(self.device), q_a.to(self.device), q_w.to(self.device)
-        self.generator = torch.Generator(self.device).manual_seed(seed)
+        self.generator = torch.Generator().manual_seed(seed)  # on the CPU whatever the device (runtime)
         target_entropy = -float(self.noise_dim) if cfg.target_entropy == "auto" else float(cfg.target_entropy)
         self.core = SACCore(
             self.actor, self.q_a, gamma=cfg.gamma, tau=cfg.tau, actor_lr=cfg.actor_lr,
@@ -272,7 +291,7 @@ class DSRLAgent:
         self.q_w_optim = _adam(self.q_w.parameters(), cfg.noise_critic_lr)
 
     # ------------------------------------------------------------------ acting
-    @torch.no_grad()
+    @torch.inference_mode()
     def act_with_noise(self, obs: dict[str, np.ndarray], deterministic: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """(a, w) for one obs ((A,), (W,)) or a batch ((n, A), (n, W)): w ~ pi^w(s), a = pi_dp(s, w).
 
@@ -288,14 +307,35 @@ class DSRLAgent:
         """Steered action a = pi_dp(s, w), w ~ pi^w(s)."""
         return self.act_with_noise(obs, deterministic)[0]
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def act_base(self, obs: dict[str, np.ndarray], generator: torch.Generator | None = None) -> np.ndarray:
         """The unsteered base: a = pi_dp(s, w), w ~ N(0, I) unclipped (warm-up and reference runs)."""
         o, batched = obs_to_torch(obs, self.device)
         n = o["robot"].shape[0]
-        w = torch.randn(n, self.noise_dim, generator=self.generator if generator is None else generator, device=self.device)
+        w = randn((n, self.noise_dim), self.generator if generator is None else generator, self.device)
         a = self.base.decode(self.base.encode(o), w).cpu().numpy()
         return a if batched else a[0]
+
+    # ------------------------------------------------------------------ the base's encodings
+    @torch.inference_mode()
+    def transition_extras(self, obs: dict[str, np.ndarray], next_obs: dict[str, np.ndarray]
+                          ) -> dict[str, np.ndarray]:
+        """What the replay stores with (s, s') beyond the transition: the base's encodings of both
+        (one batch of two rows) when `cache_base_features`, else nothing."""
+        if not self.cache_base_features:
+            return {}
+        pair = {k: np.stack([np.asarray(obs[k]), np.asarray(next_obs[k])]) for k in obs}
+        o, _ = obs_to_torch(pair, self.device)
+        cond = self.base.encode(o).cpu().numpy()  # (2, C)
+        return {BASE_COND: cond[0], NEXT_BASE_COND: cond[1]}
+
+    def base_cond(self, batch: Batch, which: str) -> Tensor:
+        """The base's encoding of the batch's s ("obs") or s' ("next_obs"): from the replay where it
+        stored them, else computed now."""
+        key = BASE_COND if which == "obs" else NEXT_BASE_COND
+        if key in batch.extras:
+            return batch.extras[key]
+        return self.base.encode(batch.obs if which == "obs" else batch.next_obs)
 
     # ------------------------------------------------------------------ update pieces
     @torch.no_grad()
@@ -305,14 +345,13 @@ class DSRLAgent:
         The `SACCore.target_action_fn` hook (used by `update_order = "sac_core"`).
         """
         w_next, logp_next = self.actor.sample(batch.next_obs, self.generator)  # (B, W), (B,)
-        a_next = self.base.decode(self.base.encode(batch.next_obs), w_next)  # (B, A)
+        a_next = self.base.decode(self.base_cond(batch, "next_obs"), w_next)  # (B, A)
         return a_next, logp_next
 
     @torch.no_grad()
     def distill_noise(self, batch_size: int) -> Tensor:
         """w ~ N(0, I) for the Q^w regression, (K, B, W), clipped to the actor's box if configured."""
-        w = torch.randn(self.cfg.distill_steps, batch_size, self.noise_dim, generator=self.generator,
-                        device=self.device)
+        w = randn((self.cfg.distill_steps, batch_size, self.noise_dim), self.generator, self.device)
         b = self.cfg.noise_bound
         return w.clamp(-b, b) if self.cfg.clip_distill_noise else w
 
@@ -329,18 +368,25 @@ class DSRLAgent:
         if n_actor and k:  # rows where Q^w also learns Q^A at the noises the actor actually proposes
             w_pi, _ = self.actor.sample({key: v[:n_actor] for key, v in s.items()}, self.generator)
             w[:, :n_actor] = w_pi  # (n_actor, W), the same states' actor samples in every step k
-        cond = self.base.encode({key: torch.cat([s2[key], s[key]]) for key in s})  # (2B, C)
+        if BASE_COND in batch.extras:  # stored with the transitions: no encoder pass
+            cond = torch.cat([batch.extras[NEXT_BASE_COND], batch.extras[BASE_COND]])  # (2B, C)
+        else:
+            cond = self.base.encode({key: torch.cat([s2[key], s[key]]) for key in s})  # (2B, C)
         rows = torch.cat([cond[:b], cond[b:].repeat(k, 1)])  # ((1+K)B, C)
-        a = self.base.decode(rows, torch.cat([w_next, w.reshape(k * b, -1)]))  # ((1+K)B, A)
-        return a[:b], logp_next, w, a[b:].view(k, b, -1)
+        a = self.base.decode(rows, torch.cat([w_next, w.reshape(k * b, self.noise_dim)]))  # ((1+K)B, A)
+        return a[:b], logp_next, w, a[b:].view(k, b, a.shape[-1])
 
     def distill(self, obs: dict[str, Tensor], w: Tensor, a_w: Tensor) -> float:
         """Algorithm 1 lines 12-13: regress Q^w_{1,2}(s, w_k) on z_k = min_i Q^A_i(s, a_w[k]) with
         a_w[k] = pi_dp(s, w_k), w_k ~ N(0, I); w, a_w are (K, B, W), (K, B, A). Q^A is the online
         critic after this step's update (as the official code); its encoder runs once for all K."""
-        loss = torch.zeros(())
+        return float(self._distill(obs, w, a_w))
+
+    def _distill(self, obs: dict[str, Tensor], w: Tensor, a_w: Tensor) -> Tensor:
+        """`distill`, returning the last step's loss as a 0-d tensor (no device sync)."""
+        loss = torch.zeros((), device=self.device)
         if len(w) == 0:
-            return 0.0
+            return loss
         with torch.no_grad():
             feats_a = self.q_a.features(obs)  # (B, F) x 2
         for w_k, a_k in zip(w, a_w, strict=True):
@@ -349,7 +395,7 @@ class DSRLAgent:
             p1, p2 = self.q_w(obs, w_k)  # (B,) each
             loss = 0.5 * (F.mse_loss(p1, z) + F.mse_loss(p2, z))
             self.core._step(self.q_w_optim, loss, self.q_w)
-        return loss.item()
+        return loss.detach()
 
     # ------------------------------------------------------------------ one gradient step
     def update(self, batch: Batch) -> dict[str, float]:
@@ -360,7 +406,7 @@ class DSRLAgent:
             info = core.update(batch)  # alpha, y(a' via target_action), Q^A, pi^w on Q^w, Polyak
             w = self.distill_noise(batch.reward.shape[0])  # (K, B, W)
             with torch.no_grad():
-                cond = self.base.encode(batch.obs)  # (B, C)
+                cond = self.base_cond(batch, "obs")  # (B, C)
                 a_w = torch.stack([self.base.decode(cond, w_k) for w_k in w]) if len(w) else w
             info["noise_critic_loss"] = self.distill(batch.obs, w, a_w)
             return info
@@ -379,10 +425,10 @@ class DSRLAgent:
         core._step(core.critic_optim, critic_loss, self.q_a)
 
         # lines 12-13: Q^w_i(s, w) -> min_i Q^A_i(s, pi_dp(s, w)), w ~ N(0, I)
-        noise_critic_loss = self.distill(s, w_dist, a_dist)
+        noise_critic_loss = self._distill(s, w_dist, a_dist)
 
-        info = {"critic_loss": critic_loss.item(), "noise_critic_loss": noise_critic_loss,
-                "alpha": alpha.item(), "q_mean": (0.5 * (q1 + q2)).mean().item()}
+        info = {"critic_loss": critic_loss, "noise_critic_loss": noise_critic_loss,
+                "alpha": alpha, "q_mean": (0.5 * (q1 + q2)).mean()}
         # line 14: max E[min_i Q^w_i(s, w_pi) - alpha log pi^w(w_pi|s)], gradients only through w_pi
         # (after actor_starts critic-only steps, on every actor_delay-th step: see baselines/dsrl.toml)
         if core.n_updates >= cfg.actor_starts and core.n_updates % cfg.actor_delay == 0:
@@ -395,11 +441,10 @@ class DSRLAgent:
             core._step(core.actor_optim, actor_loss, self.actor)
             # temperature (SACCore's loss, on the same actor sample)
             alpha_loss = core.update_temperature(log_pi)
-            info |= {"actor_loss": actor_loss.item(), "alpha_loss": alpha_loss.item(),
-                     "entropy": -log_pi.mean().item()}
+            info |= {"actor_loss": actor_loss, "alpha_loss": alpha_loss, "entropy": -log_pi.mean()}
         polyak_update(core.critic_target, self.q_a, cfg.tau)
         core.n_updates += 1
-        return info
+        return scalars(info)  # one device-to-host copy for all diagnostics
 
     # ------------------------------------------------------------------ base integrity, checkpoints
     def assert_base_unchanged(self) -> None:

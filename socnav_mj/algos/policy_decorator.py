@@ -27,6 +27,7 @@ from torch import Tensor
 
 from socnav_mj.algos.hparams import COUNT, Rule, interval
 from socnav_mj.algos.residual import ResidualAgent, ResidualConfig
+from socnav_mj.nets.noise import rand
 
 __all__ = ["PolicyDecoratorAgent", "PolicyDecoratorConfig", "residual_probability"]
 
@@ -68,7 +69,7 @@ class PolicyDecoratorAgent(ResidualAgent):
     def exploration_residual(self, obs: dict[str, Tensor]) -> Tensor:
         """alpha_res * r where a Bernoulli(p(t)) draw per row says so, else exactly 0 (base alone)."""
         res = self.residual(obs)[0]  # (n, A)
-        use = torch.rand(res.shape[0], 1, generator=self.generator, device=self.device) < self.p
+        use = rand((res.shape[0], 1), self.generator, self.device) < self.p
         return torch.where(use, res, torch.zeros_like(res))
 
     def act_with_extras(self, obs: dict[str, np.ndarray], base_generator: torch.Generator | None = None

@@ -44,6 +44,7 @@ from socnav_mj.algos.hparams import (
 from socnav_mj.algos.replay import Batch, obs_to_torch
 from socnav_mj.algos.sac_core import polyak_update
 from socnav_mj.nets import GraphEncoder, Obs, TwinQ, frozen, mlp
+from socnav_mj.nets.noise import randint, randn
 
 
 @dataclass(frozen=True)
@@ -210,12 +211,12 @@ class DDPM:
     ) -> Tensor:
         """x_{T-1} ~ N(0, I), then T reverse steps; returns actions (B, A) in [-1, 1]."""
         b, a_dim = feat.shape[0], net.action_dim
-        x = torch.randn(b, a_dim, generator=generator, device=feat.device)  # (B, A)
+        x = randn((b, a_dim), generator, feat.device)  # (B, A)
         for t in reversed(range(self.steps)):
             eps = net.eps_from_features(feat, x, t)  # (B, A)
             x = (x - self.betas[t] / (1 - self.alpha_bars[t]).sqrt() * eps) / self.alphas[t].sqrt()
             if t > 0:
-                z = torch.randn(b, a_dim, generator=generator, device=feat.device)
+                z = randn((b, a_dim), generator, feat.device)
                 x = x + self.betas[t].sqrt() * temperature * z
             x = x.clamp(-1.0, 1.0)
         return x
@@ -270,11 +271,11 @@ class QSMAgent:
         self.ddpm = DDPM(beta_schedule(cfg.beta_schedule, cfg.diffusion_steps)).to(self.device)
         self.actor_optim = torch.optim.Adam(self.score_net.parameters(), lr=cfg.actor_lr)
         self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr)
-        self.generator = torch.Generator(self.device).manual_seed(seed)
+        self.generator = torch.Generator().manual_seed(seed)  # on the CPU whatever the device
         self.n_updates = 0
 
     def _randn(self, *shape: int) -> Tensor:
-        return torch.randn(*shape, generator=self.generator, device=self.device)
+        return randn(shape, self.generator, self.device)
 
     def _sample(self, obs: Obs, explore: bool) -> Tensor:
         """DDPM chain (+ N(0, explore_noise^2) when exploring), clipped to [-1, 1]; (B, A)."""
@@ -346,9 +347,7 @@ class QSMAgent:
     def actor_step(self, batch: Batch) -> dict[str, float]:
         """One Adam step on the score-matching loss with fresh t ~ U{0..T-1}, eps ~ N(0, I)."""
         bsz, a_dim = batch.action.shape
-        t = torch.randint(
-            0, self.ddpm.steps, (bsz,), generator=self.generator, device=self.device
-        )  # (B,)
+        t = randint(0, self.ddpm.steps, (bsz,), self.generator, self.device)  # (B,)
         eps = self._randn(bsz, a_dim)  # (B, A)
         actor_loss, grad_q = self.score_matching_loss(batch, t, eps)
         for group in self.actor_optim.param_groups:

@@ -35,15 +35,17 @@ class Batch:
     extras: dict[str, Tensor] = field(default_factory=dict)
 
     def to(self, device: torch.device | str) -> Batch:
+        """The batch on `device`: one copy per tensor (none on the CPU, where `.to` returns the
+        tensors themselves), asynchronous from pinned memory."""
         def mv(d: dict[str, Tensor]) -> dict[str, Tensor]:
-            return {k: v.to(device) for k, v in d.items()}
+            return {k: v.to(device, non_blocking=True) for k, v in d.items()}
 
         return Batch(
             mv(self.obs),
-            self.action.to(device),
-            self.reward.to(device),
+            self.action.to(device, non_blocking=True),
+            self.reward.to(device, non_blocking=True),
             mv(self.next_obs),
-            self.terminated.to(device),
+            self.terminated.to(device, non_blocking=True),
             mv(self.extras),
         )
 

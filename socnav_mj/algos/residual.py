@@ -53,7 +53,14 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from socnav_mj.algos.dsrl import BaseChangedError, DSRLAgent, _adam, _encoder, frozen_base
+from socnav_mj.algos.dsrl import (
+    BaseChangedError,
+    DSRLAgent,
+    _adam,
+    _encoder,
+    base_feature_extras,
+    frozen_base,
+)
 from socnav_mj.algos.hparams import (
     COUNT,
     DISCOUNT,
@@ -71,6 +78,7 @@ from socnav_mj.algos.hparams import (
 from socnav_mj.algos.replay import Batch, obs_to_torch
 from socnav_mj.algos.sac_core import SACCore
 from socnav_mj.nets import GaussianActor, TwinQ
+from socnav_mj.nets.noise import randn
 
 __all__ = ["BaseChangedError", "ResidualAgent", "ResidualConfig", "compose"]
 
@@ -163,10 +171,15 @@ class ResidualAgent:
         ped_dim: int = 4,
         seed: int = 0,
         device: str | torch.device = "cpu",
+        cache_base_features: bool = False,
     ) -> None:
         self.cfg = cfg = config if config is not None else self.config_cls.from_toml()
         self.device = torch.device(device)
         self.base = frozen_base(base, self.device)
+        self.cache_base_features = cache_base_features  # see DSRLAgent: the base's encodings of
+        # s' are stored with the transitions, so the TD target's base sample decodes from them
+        self.replay_extras = dict(type(self).replay_extras) | (
+            base_feature_extras(self.base) if cache_base_features else {})
         self.base_checksum = self.base.checksum()
         self.action_dim = self.noise_dim = self.base.action_dim  # w has the action's shape (Ta = 1)
         with torch.random.fork_rng(devices=[]):
@@ -183,7 +196,7 @@ class ResidualAgent:
             if cfg.init_log_std is not None:
                 torch.nn.init.constant_(actor.log_std.bias, cfg.init_log_std)
         self.actor, self.critic = actor.to(self.device), critic.to(self.device)
-        self.generator = torch.Generator(self.device).manual_seed(seed)
+        self.generator = torch.Generator().manual_seed(seed)  # on the CPU whatever the device (runtime)
         target_entropy = (-float(self.action_dim) if cfg.target_entropy == "auto"
                           else float(cfg.target_entropy))
         self.core = SACCore(
@@ -202,12 +215,14 @@ class ResidualAgent:
 
     # ------------------------------------------------------------------ the composite policy
     @torch.no_grad()
-    def sample_base(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
-        """a_base = pi_dp(s, w), w ~ N(0, I) unclipped, for a torch obs batch: (B, A)."""
+    def sample_base(self, obs: dict[str, Tensor], generator: torch.Generator | None = None,
+                    cond: Tensor | None = None) -> Tensor:
+        """a_base = pi_dp(s, w), w ~ N(0, I) unclipped, for a torch obs batch: (B, A); `cond`: the
+        base's encoding of obs, where the caller has it."""
         n = obs["robot"].shape[0]
         gen = self.generator if generator is None else generator
-        w = torch.randn(n, self.noise_dim, generator=gen, device=self.device)
-        return self.base.decode(self.base.encode(obs), w)
+        w = randn((n, self.noise_dim), gen, self.device)
+        return self.base.decode(self.base.encode(obs) if cond is None else cond, w)
 
     def residual(self, obs: dict[str, Tensor], deterministic: bool = False) -> tuple[Tensor, Tensor]:
         """The scaled residual s_res * r (B, A), r ~ pi_theta(.|s), and log pi_theta(r|s) (B,)."""
@@ -219,7 +234,7 @@ class ResidualAgent:
         return self.residual(obs)[0]
 
     # ------------------------------------------------------------------ acting
-    @torch.no_grad()
+    @torch.inference_mode()
     def act_parts(self, obs: dict[str, np.ndarray], deterministic: bool = False,
                   explore: bool = False) -> tuple[Tensor, Tensor, Tensor]:
         """(a_base, residual, a) for a numpy obs (batched as (n, A) tensors): a = clip(a_base + residual).
@@ -251,13 +266,16 @@ class ResidualAgent:
 
     #: the unsteered base, w ~ N(0, I) from `generator` (DSRL's: warm-up and reference runs)
     act_base = DSRLAgent.act_base
+    #: the base's encodings of (s, s') for the replay where `cache_base_features` (DSRL's)
+    transition_extras = DSRLAgent.transition_extras
+    base_cond = DSRLAgent.base_cond
 
     # ------------------------------------------------------------------ SACCore hooks
     @torch.no_grad()
     def target_action(self, batch: Batch) -> tuple[Tensor, Tensor]:
         """a' = clip(a_base(s') + s_res r') with a fresh base sample at s' and r' ~ pi_theta(.|s');
         returns a' (B, A) and log pi_theta(r'|s') (B,)."""
-        a_base = self.sample_base(batch.next_obs)
+        a_base = self.sample_base(batch.next_obs, cond=self.base_cond(batch, "next_obs"))
         res, log_pi = self.residual(batch.next_obs)
         return compose(a_base, res), log_pi
 

@@ -142,7 +142,7 @@ class SACAgent:
                 else None,
             )
         self.actor, self.critic = actor.to(self.device), critic.to(self.device)
-        self.generator = torch.Generator(self.device).manual_seed(seed)
+        self.generator = torch.Generator().manual_seed(seed)  # on the CPU whatever the device
         self.core = SACCore(
             self.actor,
             self.critic,

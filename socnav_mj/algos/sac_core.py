@@ -34,6 +34,15 @@ TargetActionFn = Callable[[Batch], tuple[Tensor, Tensor]]
 PolicyActionFn = Callable[[Batch, Tensor], Tensor]
 
 
+def scalars(values: dict[str, Tensor]) -> dict[str, float]:
+    """0-d tensors -> Python floats with one device-to-host copy (one sync on CUDA, not one per value);
+    on the CPU the same floats as `.item()` each."""
+    if not values:
+        return {}
+    flat = torch.stack([v.detach().reshape(()) for v in values.values()]).tolist()
+    return dict(zip(values, flat, strict=True))
+
+
 def polyak_update(target: nn.Module, online: nn.Module, tau: float) -> None:
     """target <- (1 - tau) target + tau online, in place."""
     with torch.no_grad():
@@ -158,14 +167,14 @@ class SACCore:
         # 6. target critics
         polyak_update(self.critic_target, self.critic, self.tau)
         self.n_updates += 1
-        return {
-            "critic_loss": critic_loss.item(),
-            "actor_loss": actor_loss.item(),
-            "alpha_loss": alpha_loss.item(),
-            "alpha": alpha.item(),
-            "q_mean": (0.5 * (q1 + q2)).mean().item(),
-            "entropy": -log_pi.mean().item(),
-        }
+        return scalars({
+            "critic_loss": critic_loss,
+            "actor_loss": actor_loss,
+            "alpha_loss": alpha_loss,
+            "alpha": alpha,
+            "q_mean": (0.5 * (q1 + q2)).mean(),
+            "entropy": -log_pi.mean(),
+        })
 
     def state_dict(self) -> dict[str, Any]:
         """Networks, target critic, optimisers, log_alpha, update count and RNG state."""

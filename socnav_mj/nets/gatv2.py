@@ -106,7 +106,10 @@ class DenseGATv2Conv(nn.Module):
         h, c = self.heads, self.out_dim
         xl = self.lin_l(x)  # (B, Ns, H*C)
         xr = self.lin_r(x_dst)  # (B, Nd, H*C)
-        z = F.leaky_relu(xr.unsqueeze(2) + xl.unsqueeze(1), self.negative_slope)  # (B, Nd, Ns, H*C)
+        z = xr.unsqueeze(2) + xl.unsqueeze(1)  # (B, Nd, Ns, H*C)
+        # in place (the same numbers, one (B, Nd, Ns, H*C) tensor fewer): the add's backward needs no
+        # output and LeakyReLU's reads only its result, which autograd allows for a positive slope
+        z = F.leaky_relu(z, self.negative_slope, inplace=self.negative_slope > 0)
         # per-head dot with att as one matmul against a block-diagonal (H*C, H) matrix (faster on CPU
         # than mul + sum): att_bd[h*C + c, k] = att[h, c] * [h == k]
         eye_h = torch.eye(h, dtype=x.dtype, device=x.device)
@@ -117,7 +120,7 @@ class DenseGATv2Conv(nn.Module):
         eye = torch.eye(nd, ns, dtype=torch.bool, device=x.device)  # (Nd, Ns)
         present = node_mask.bool()
         adj = (present[:, :nd, None] & present[:, None, :]) | eye  # (B, Nd, Ns)
-        score = score.masked_fill(~adj.unsqueeze(-1), float("-inf"))
+        score = score.masked_fill_(~adj.unsqueeze(-1), float("-inf"))  # in place on the matmul's output
         alpha = torch.softmax(score, dim=2)  # (B, Nd, Ns, H); every row has its self loop
 
         # out[b,i,h] = sum_j alpha[b,i,j,h] * xl[b,j,h]: one contiguous bmm over all heads, keeping
@@ -126,7 +129,7 @@ class DenseGATv2Conv(nn.Module):
         out = mix.view(b, nd, h, h, c).diagonal(dim1=2, dim2=3).transpose(2, 3)  # (B, Nd, H, C)
         out = out.reshape(b, nd, h * c) if self.concat else out.mean(dim=2)
         if self.bias is not None:
-            out = out + self.bias
+            out = out.add_(self.bias) if out._base is None else out + self.bias  # fresh: in place
         if return_attention:
             return out, alpha.permute(0, 3, 1, 2)  # (B, H, Nd, Ns)
         return out
@@ -175,6 +178,7 @@ class GraphEncoder(nn.Module):
         robot_present = torch.ones(present.shape[0], 1, dtype=torch.bool, device=present.device)
         node_mask = torch.cat([robot_present, present], dim=1)  # (B, 1+N)
         for layer in self.gat[:-1]:
-            x = F.elu(layer(x, node_mask))  # (B, 1+N, E) full graph
+            x = F.elu(layer(x, node_mask))  # (B, 1+N, E) full graph (not in place: ELU's in-place
+            # backward differentiates through its result, which rounds differently)
         h = F.elu(self.gat[-1](x, node_mask, x_dst=x[:, :1]))[:, 0]  # (B, E) robot row only
         return torch.cat([r, h], dim=-1)  # (B, 2E)

@@ -14,6 +14,7 @@ import torch
 from torch import Tensor, nn
 
 from .mlp import mlp
+from .noise import randn
 from .normalization import PenultimateNorm
 
 Obs = dict[str, Tensor]
@@ -94,9 +95,7 @@ class GaussianActor(nn.Module):
         if deterministic:
             noise = torch.zeros_like(mean)
         else:
-            noise = torch.randn(
-                mean.shape, generator=generator, dtype=mean.dtype, device=mean.device
-            )
+            noise = randn(mean.shape, generator, mean.device, mean.dtype)  # drawn on the generator's device
         u = mean + log_std.exp() * noise  # (B, A)
         y = torch.tanh(u)
         log_prob = -0.5 * noise.pow(2) - log_std - _LOG_SQRT_2PI
@@ -152,9 +151,9 @@ class TwinQ(nn.Module):
         self, feats: tuple[Tensor, Tensor], action: Tensor
     ) -> tuple[Tensor, Tensor]:
         """(q1, q2), each (B,), from precomputed features and an action (B, A)."""
-        q1 = self.q1(torch.cat([feats[0], action], dim=-1)).squeeze(-1)
-        q2 = self.q2(torch.cat([feats[1], action], dim=-1)).squeeze(-1)
-        return q1, q2
+        x1 = torch.cat([feats[0], action], dim=-1)  # (B, F + A)
+        x2 = x1 if feats[1] is feats[0] else torch.cat([feats[1], action], dim=-1)  # shared encoder: once
+        return self.q1(x1).squeeze(-1), self.q2(x2).squeeze(-1)
 
     def forward(self, obs: Obs, action: Tensor) -> tuple[Tensor, Tensor]:
         return self.q_from_features(self.features(obs), action)

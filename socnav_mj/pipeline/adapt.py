@@ -26,6 +26,14 @@ Why it looks like this:
   states, the update credit and the CSV byte offsets. A resumed run truncates the CSVs to those
   offsets and continues bit-identically (tests/test_adapt.py kills a run and compares parameters).
 - The base's checksum is asserted at every checkpoint and at the end.
+- `--device cpu|cuda|cuda:N|auto` (auto: CUDA when present) runs the agent and the base there; the
+  env stays on the CPU and minibatches cross once per gradient step. It is recorded in config.json
+  but a resume need not match it: a run may continue on another device (socnav_mj.algos.runtime).
+  `--threads` (default 1) is part of what a resume must match: two threads round some products
+  differently. `--cache-base-features` stores the frozen base's encoding of s and s' with each
+  transition instead of re-encoding both in every gradient step (DSRL, residual RL, Policy
+  Decorator); the same maths, rounded differently in the last bits (docs/performance.md), so it is
+  opt-in and recorded in what a resume must match.
 - `--method` picks an adaptation method of socnav_mj.algos.registry (residual RL, Policy Decorator,
   DPPO plug in there). A method that learns from replay gets the minibatches above; one that learns
   from rollouts (DPPO) collects whole episodes with its exploration policy and updates after every
@@ -72,6 +80,7 @@ from socnav_mj.pipeline.common import (
     RunDirError,
     atomic_write_json,
     capture_rng,
+    device_arg,
     load_checkpoint,
     package_versions,
     restore_rng,
@@ -123,7 +132,7 @@ class MethodSpec:
     """How to build a method: its config (TOML, a preset, overrides) and its agent."""
 
     make_config: Callable[..., Any]  # (overrides, preset=None) -> checked config
-    make_agent: Callable[[Any, Any, int], Adapter]  # (base, config, seed) -> agent
+    make_agent: Callable[..., Adapter]  # (base, config, seed, **runtime options) -> agent
     config_cls: type  # rebuilds a recorded config: config_cls(**config.json's method_config)
     learns_from: str = "replay"
 
@@ -132,7 +141,8 @@ def method_spec(name: str) -> MethodSpec:
     """The registry's adaptation method `name` (replay: `_Loop`; rollouts: `RolloutLoop`)."""
     method = get_method(name, "adaptation")
     return MethodSpec(make_config=method.make_config,
-                      make_agent=lambda base, cfg, seed: method.make_agent(cfg, seed, base=base),
+                      make_agent=lambda base, cfg, seed, **kw: method.make_agent(cfg, seed, base=base,
+                                                                                 **kw),
                       config_cls=method.config_cls(), learns_from=method.learns_from)
 
 
@@ -175,11 +185,28 @@ class AdaptSettings:
     checkpoint_minutes: float = 5.0
     checkpoint_every: int = 0  # also checkpoint every this-many episodes (0: off)
     threads: int = 1
+    device: str = "cpu"  # cpu | cuda | cuda:N | auto; recorded, not part of the identity
+    cache_base_features: bool = False  # replay stores the base's encodings (opt-in, see module doc)
 
     def __post_init__(self) -> None:
+        from socnav_mj.algos.runtime import resolve_device
         from socnav_mj.tasknames import canonical_task
 
         self.task = canonical_task(self.task)  # config.json's one name for any spelling
+        resolve_device(self.device)  # a bad or missing device fails now, before any work
+
+    def agent_options(self) -> dict[str, Any]:
+        """What the agent is built with besides its config: the resolved device, and the feature
+        cache where asked for (methods without a replay have none to cache)."""
+        from socnav_mj.algos.runtime import resolve_device
+
+        out: dict[str, Any] = {"device": resolve_device(self.device)}
+        if self.cache_base_features:
+            if method_spec(self.method).learns_from != "replay":
+                raise ValueError(f"--cache-base-features: {self.method} learns from rollouts, it has "
+                                 "no replay to store the base's encodings in")
+            out["cache_base_features"] = True
+        return out
 
     def method_overrides(self) -> dict[str, Any]:
         ov = dict(self.overrides)
@@ -195,9 +222,12 @@ class AdaptSettings:
         """The fields a resumed run must share with the original (episodes may grow). The method's
         flags are left out: the resolved config they give is compared instead (method_config)."""
         d = dataclasses.asdict(self)
-        for k in ("episodes", "checkpoint_minutes", "checkpoint_every", "traj_window",
+        for k in ("episodes", "checkpoint_minutes", "checkpoint_every", "traj_window", "device",
                   *RESOLVED_IN_METHOD_CONFIG):
             d.pop(k)
+        for k, default in OPT_IN_NUMERICS.items():  # in the identity only when they change numbers,
+            if d[k] == default:  # so runs recorded before these options existed still resume
+                d.pop(k)
         return d
 
 
@@ -205,6 +235,10 @@ class AdaptSettings:
 #: made with `--set noise_bound=1.0 --set init_log_std=0.0` resumes under the default that
 #: resolves to the same config
 RESOLVED_IN_METHOD_CONFIG = ("update_schedule", "overrides", "preset")
+#: settings that change a run's numbers only when set away from their default (then a resume must
+#: match them; at the default they are left out of the identity, as runs recorded before they
+#: existed have them)
+OPT_IN_NUMERICS: dict[str, Any] = {"cache_base_features": False}
 
 
 def train_seed(run_seed: int, episode: int) -> int:
@@ -244,6 +278,8 @@ class _Loop:
         self.noise_norms: list[float] = []
         self.warmup_generator: torch.Generator | None = None  # set per episode by the caller
         self.step_extras: dict[str, np.ndarray] = {}  # the agent's replay extras for this step
+        #: the agent's extras computed from the whole transition (e.g. the base's encodings)
+        self.transition_extras = getattr(agent, "transition_extras", None)
 
     @property
     def learning(self) -> bool:
@@ -283,7 +319,12 @@ class _Loop:
         self.timers["update_s"] += time.perf_counter() - t0
 
     def on_step(self, obs, action, reward, next_obs, terminated) -> None:
-        self.replay.add(obs, action, reward, next_obs, terminated, **self.step_extras)
+        extras = self.step_extras
+        if self.transition_extras is not None:
+            t0 = time.perf_counter()
+            extras = extras | self.transition_extras(obs, next_obs)
+            self.timers["act_s"] += time.perf_counter() - t0
+        self.replay.add(obs, action, reward, next_obs, terminated, **extras)
         self.total_steps += 1
         if self.cfg.update_schedule == "step":
             self.run_updates(self.cfg.utd)
@@ -407,13 +448,17 @@ def adapt_seed(
     `env_factory(settings)` builds the training env and the paired base env (default: the simulated
     task; `socnav_mj.hitl` passes envs that drive a base over a link).
     """
+    from socnav_mj.algos.runtime import device_name, tune_allocator
+
     run_dir = Path(run_dir)
     make_env = env_factory or _make_env
     torch.set_num_threads(settings.threads)
+    tune_allocator()  # freed tensors stay in the process: no page faults per update, same numbers
     spec = method_spec(settings.method)
     cfg = settings.method_config()
+    options = settings.agent_options()
     base = base if base is not None else load_base(settings.base)
-    agent = spec.make_agent(base, cfg, seed)
+    agent = spec.make_agent(base, cfg, seed, **options)
     env = make_env(settings)
     n_slots = env.unwrapped.task.num_slots
     if spec.learns_from == "rollouts":  # on-policy: whole episodes, then an update
@@ -436,6 +481,7 @@ def adapt_seed(
         "base_reference": "paired: unsteered base on the same episode seeds" if settings.paired_base else "none",
         "base_noise_stream": f"torch.Generator().manual_seed({BASE_NOISE_OFFSET} + env_seed)",
         "torch_threads": settings.threads,
+        "device": device_name(options["device"]),  # where it ran; a resume may use another one
         "versions": package_versions(),
     }
     offsets: dict[str, int | None] = {"episodes.csv": None, "base_episodes.csv": None}
@@ -545,14 +591,17 @@ def adapt_seed(
             else None}
 
 
-def load_agent(seed_dir: str | Path, base: Any = None) -> Adapter:
-    """The agent of a run seed directory as of its last checkpoint (for rendering and evaluation)."""
+def load_agent(seed_dir: str | Path, base: Any = None, device: str = "cpu") -> Adapter:
+    """The agent of a run seed directory as of its last checkpoint (for rendering and evaluation),
+    on `device` (the CPU by default, whatever device the run trained on: checkpoints load anywhere)."""
     seed_dir = Path(seed_dir)
     config = json.loads((seed_dir / "config.json").read_text())
-    settings = AdaptSettings(**config["settings"])
+    settings = AdaptSettings(**(config["settings"] | {"device": device}))
     spec = method_spec(settings.method)
     cfg = _recorded_config(spec, settings, config.get("method_config"))
-    agent = spec.make_agent(base if base is not None else load_base(settings.base), cfg, int(config["seed"]))
+    options = settings.agent_options()
+    agent = spec.make_agent(base if base is not None else load_base(settings.base), cfg,
+                            int(config["seed"]), **options)
     agent.load_state_dict(load_checkpoint(seed_dir / "checkpoint.pt", CHECKPOINT_FORMAT)["agent"])
     return agent
 
@@ -642,6 +691,7 @@ def adapt(
 
     out = Path(out)
     settings.method_config()  # unknown method, bad --preset / --set: fail now
+    settings.agent_options()  # a feature cache for a method without a replay: fail now
     if env_factory is None:
         _make_env(settings).close()  # bad task/robot/dynamics: fail before --out is created
     if base is None:
@@ -677,6 +727,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
         paired_base=not args.no_base_reference,
         traj_window=args.traj_window, checkpoint_minutes=args.checkpoint_minutes,
         checkpoint_every=args.checkpoint_every_episodes, threads=args.threads,
+        device=args.device, cache_base_features=args.cache_base_features,
     )
     result = adapt(settings, args.seeds, args.out, resume=args.resume,
                    progress=not args.no_progress, window=args.window)
@@ -710,7 +761,8 @@ def _adapt_command(args: argparse.Namespace) -> list[str]:
     cmd += ["--window", str(args.window), "--traj-window", str(args.traj_window),
             "--checkpoint-every", str(args.checkpoint_minutes),
             "--checkpoint-every-episodes", str(args.checkpoint_every_episodes),
-            "--threads", str(args.threads)]
+            "--threads", str(args.threads), "--device", args.device]
+    cmd += ["--cache-base-features"] * args.cache_base_features
     cmd += ["--no-base-reference"] * args.no_base_reference + ["--json"] * args.json
     return cmd + ["--no-progress"] * args.no_progress
 
@@ -746,7 +798,16 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--checkpoint-every-episodes", type=nonneg_int, default=0, metavar="N",
                    help="also checkpoint every N episodes (0: off)")
     p.add_argument("--threads", type=positive_int, default=1,
-                   help="torch threads (1: reproducible)")
+                   help="torch CPU threads (default 1: the committed results' setting; a run is "
+                        "bit-reproducible at a fixed count, and on 2 cores two 1-thread runs beat "
+                        "one 2-thread run, docs/performance.md)")
+    p.add_argument("--device", default="cpu", type=device_arg, metavar="cpu|cuda|cuda:N|auto",
+                   help="where the agent and the base compute (auto: CUDA when present); the env "
+                        "stays on the CPU. Recorded; a resume may change it")
+    p.add_argument("--cache-base-features", action="store_true",
+                   help="store the frozen base's encodings of s and s' in the replay instead of "
+                        "re-encoding them every gradient step (DSRL, residual RL, Policy Decorator: "
+                        "~10 %% less update time, last-bit rounding differences; docs/performance.md)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_adapt)

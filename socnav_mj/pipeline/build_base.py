@@ -39,6 +39,7 @@ from socnav_mj.pipeline.common import (
     PipelineError,
     atomic_write,
     atomic_write_json,
+    device_arg,
     package_versions,
 )
 from socnav_mj.pipeline.distill import BASE_NAME, add_spec_args, distill, spec_flags, spec_from_args
@@ -51,8 +52,10 @@ def expert_name(algo: str, seed: int) -> str:
 
 
 def ensure_expert(algo: str, seed: int, *, experts_dir: Path, out: Path, task: str, robot: str,
-                  steps_pretrain: int | None, retrain: bool, progress: bool) -> dict[str, Any]:
-    """Path (and provenance) of expert `algo`/`seed`: the shipped file, or a pretrain run."""
+                  steps_pretrain: int | None, retrain: bool, progress: bool,
+                  device: str = "cpu") -> dict[str, Any]:
+    """Path (and provenance) of expert `algo`/`seed`: the shipped file, or a pretrain run (on
+    `device`)."""
     shipped = experts_dir / f"{expert_name(algo, seed)}.pt"
     if shipped.is_file() and not retrain:
         return {"path": portable_path(shipped), "source": "existing", "sha256": sha256_file(shipped)}
@@ -67,11 +70,12 @@ def ensure_expert(algo: str, seed: int, *, experts_dir: Path, out: Path, task: s
             f"importable ({exc}); put expert checkpoints in {experts_dir} instead"
         ) from exc
     run = out / "experts" / expert_name(algo, seed)
-    spec = pretrain.RunSpec(algo=algo, task=task, robot=robot, seed=seed, steps=steps_pretrain)
+    spec = pretrain.RunSpec(algo=algo, task=task, robot=robot, seed=seed, steps=steps_pretrain,
+                            device=device)
     resume = (run / "checkpoint.pt").is_file()  # continue a killed build; --resume needs a checkpoint
     command = ["socnav-mj", "pretrain", "--algo", algo, "--task", task, "--robot", robot,
                "--seed", str(seed), "--steps", str(steps_pretrain), "--out", str(run),
-               *["--resume"] * resume]  # fmt: skip
+               *["--resume"] * resume, *["--device", device] * (device != "cpu")]  # fmt: skip
     result = pretrain.train(spec, run, resume=resume, progress=progress, command=command)
     path = run / "expert.pt"
     if not path.is_file():
@@ -86,8 +90,10 @@ def build_base(
     steps_distill: int = 60000, retrain: bool = False, experts_dir: str | Path = EXPERTS_DIR,
     collect_seed: int = 0, num_envs: int = 8, distill_args: Any = None, export: str | Path | None = None,
     progress: bool = True, command: Sequence[str] | None = None, num_pedestrians: int | None = None,
+    device: str = "cpu",
 ) -> dict[str, Any]:
-    """Run (or resume) the three stages; returns a summary that is also written to `<out>/build.json`."""
+    """Run (or resume) the three stages; returns a summary that is also written to `<out>/build.json`.
+    `device` is where pretrain and distill train (collection acts on the CPU)."""
     task = normalize_task(task)  # one recorded name for any spelling
     if algo not in ("qsm", "sac"):
         raise ValueError(f"--algo must be qsm or sac, got {algo!r}")
@@ -96,7 +102,8 @@ def build_base(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     experts = [ensure_expert(algo, s, experts_dir=Path(experts_dir), out=out, task=task, robot=robot,
-                             steps_pretrain=steps_pretrain, retrain=retrain, progress=progress)
+                             steps_pretrain=steps_pretrain, retrain=retrain, progress=progress,
+                             device=device)
                for s in seeds]  # fmt: skip
     cspec = CollectSpec(task=task, robot=robot, episodes=episodes_collect, seed=collect_seed,
                         num_envs=num_envs, num_pedestrians=num_pedestrians)  # fmt: skip
@@ -140,10 +147,11 @@ def build_base(
     resume = (drun / "state.pt").is_file()
     dcmd = ["socnav-mj", "distill", *[x for d in data_dirs for x in ("--data", d)], "--out", str(drun),
             "--steps", str(steps_distill), *["--resume"] * resume,
-            *(spec_flags(distill_args) if distill_args is not None else [])]  # fmt: skip
+            *(spec_flags(distill_args) if distill_args is not None else []),
+            *["--device", device] * (device != "cpu")]  # fmt: skip
     minutes = getattr(distill_args, "checkpoint_minutes", 5.0)
     dres = distill(data_dirs, drun, dspec, resume=resume, progress=progress, command=dcmd,
-                   checkpoint_minutes=minutes)  # fmt: skip
+                   checkpoint_minutes=minutes, device=device)  # fmt: skip
     if not dres["complete"]:
         raise PipelineError(f"distill in {drun} stopped at step {dres['step']}/{dres['steps']} "
                             f"(signal {dres['stopped_by_signal']}) with a checkpoint; rerun this "
@@ -194,6 +202,9 @@ def register(sub: Any) -> None:
     add_spec_args(p)
     p.add_argument("--export", default=None, help="also copy base.pt here (e.g. assets/policies/...)")
     p.add_argument("--threads", type=positive_int, default=1)
+    p.add_argument("--device", default="cpu", type=device_arg, metavar="cpu|cuda|cuda:N|auto",
+                   help="where pretrain and distill train (auto: CUDA when present); collection acts "
+                        "on the CPU")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_build_base)
@@ -211,12 +222,13 @@ def cmd_build_base(args: Any) -> int:
         command += ["--experts-dir", args.experts_dir]
     if args.export:
         command += ["--export", args.export]
+    command += ["--device", args.device] * (args.device != "cpu")
     result = build_base(
         args.algo, args.seeds, args.out, task=args.task, robot=args.robot,
         steps_pretrain=args.steps_pretrain, episodes_collect=args.episodes_collect,
         steps_distill=args.steps_distill, retrain=args.retrain, experts_dir=args.experts_dir,
         collect_seed=args.collect_seed, num_envs=args.envs, distill_args=args, export=args.export,
-        progress=not args.no_progress, command=command,
+        progress=not args.no_progress, command=command, device=args.device,
     )  # fmt: skip
     if args.json:
         print(json.dumps(result))

@@ -170,6 +170,20 @@ def restore_rng(state: Mapping[str, Any], np_rng: np.random.Generator) -> None:
     torch.set_rng_state(state["torch"])
 
 
+def device_arg(text: str) -> str:
+    """argparse type of every training command's `--device`: the spelling is checked here (cpu,
+    cuda, cuda:N, auto); whether the device exists is checked where the run starts, so a command
+    prepared on a machine without a GPU (a cluster driver) still parses."""
+    import argparse
+
+    from socnav_mj.algos.runtime import check_device_spelling
+
+    try:
+        return check_device_spelling(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def obs_to_tensors(obs: Mapping[str, np.ndarray]) -> dict[str, torch.Tensor]:
     """A numpy obs dict as torch tensors (copies), for checkpoints."""
     return {k: torch.from_numpy(np.array(v)) for k, v in obs.items()}

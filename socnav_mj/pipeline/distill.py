@@ -67,6 +67,7 @@ from socnav_mj.pipeline.common import (
     PipelineError,
     RunDirError,
     csv_truncate,
+    device_arg,
     package_versions,
 )
 from socnav_mj.pipeline.run_folder import RunFolder, StopSignals, identity_diffs, resume_hint
@@ -225,8 +226,10 @@ def build_policy(spec: DistillSpec) -> DiffusionPolicy:
         return DiffusionPolicy(encoder, encoder.out_dim, spec.diffusion_config(), enc_cfg)
 
 
-def _rows(pool: Pool, rows: Tensor) -> tuple[dict[str, Tensor], Tensor]:
-    return {k: v[rows] for k, v in pool.obs.items()}, pool.action[rows]
+def _rows(pool: Pool, rows: Tensor, device: torch.device | str = "cpu") -> tuple[dict[str, Tensor], Tensor]:
+    """The pool's `rows` (a minibatch, gathered on the CPU where the pool lives) on `device`."""
+    return ({k: v[rows].to(device, non_blocking=True) for k, v in pool.obs.items()},
+            pool.action[rows].to(device, non_blocking=True))
 
 
 @torch.no_grad()
@@ -234,10 +237,11 @@ def val_loss(policy: DiffusionPolicy, pool: Pool, seed: int, chunk: int = 1024) 
     """ε-MSE on the held-out rows with a fixed generator (same t, ε every time it is called)."""
     if pool.val_rows.numel() == 0:
         return None
-    gen = torch.Generator().manual_seed(seed + DISTILL_VAL_SEED_OFFSET)
+    gen = torch.Generator().manual_seed(seed + DISTILL_VAL_SEED_OFFSET)  # CPU: the same on any device
+    device = next(policy.parameters()).device
     total, n = 0.0, 0
     for i in range(0, pool.val_rows.numel(), chunk):
-        obs, act = _rows(pool, pool.val_rows[i:i + chunk])
+        obs, act = _rows(pool, pool.val_rows[i:i + chunk], device)
         total += float(policy.loss(obs, act, generator=gen)) * act.shape[0]
         n += act.shape[0]
     return total / n
@@ -286,8 +290,13 @@ def distill(
     command: Sequence[str] | None = None,
     stop_after: int | None = None,
     checkpoint_minutes: float = 5.0,
+    device: str | torch.device = "cpu",
 ) -> dict[str, Any]:
     """Train the base policy on pooled `data` in the run folder `out`; returns a summary.
+
+    `device` (cpu, cuda, cuda:N, auto) is where the policy trains; the data stay on the CPU and one
+    minibatch moves per step, the generators stay on the CPU, and the saved files load anywhere.
+    It is not part of the run's config: a run may resume on another device.
 
     `data` are dataset files or collect run folders. The final checkpoint is `<out>/base.pt`
     (DiffusionPolicy.save). `out` is locked for the whole call and only created once the data and the
@@ -300,7 +309,7 @@ def distill(
     folder = RunFolder(out, checkpoint="state.pt", data_names=DISTILL_DATA)
     try:
         return _distill(data, spec, folder, resume=resume, progress=progress, command=command,
-                        stop_after=stop_after, checkpoint_minutes=checkpoint_minutes)
+                        stop_after=stop_after, checkpoint_minutes=checkpoint_minutes, device=device)
     finally:
         folder.release()
 
@@ -315,8 +324,13 @@ def _distill(
     command: Sequence[str] | None,
     stop_after: int | None,
     checkpoint_minutes: float,
+    device: str | torch.device = "cpu",
 ) -> dict[str, Any]:
     """`distill` on an unlocked `folder`, which it locks once everything is validated."""
+    from socnav_mj.algos.runtime import resolve_device, tune_allocator
+
+    device = resolve_device(device)
+    tune_allocator()  # freed tensors stay in the process (same numbers, no page faults per step)
     run = folder.path
     out = run / BASE_NAME
     if run.suffix == ".pt":  # the former form of --out: the checkpoint file
@@ -336,7 +350,7 @@ def _distill(
               "diffusion_config": json.loads(json.dumps(asdict(spec.diffusion_config())))}  # fmt: skip
     loss_csv, val_csv = run / "loss.csv", run / "val.csv"
 
-    policy = build_policy(spec)
+    policy = build_policy(spec).to(device)  # initialised on the CPU: the same weights on any device
     opt = torch.optim.AdamW(policy.parameters(), lr=spec.lr, betas=spec.betas,
                             weight_decay=spec.weight_decay)  # fmt: skip
     ema = EMA(policy) if spec.ema else None
@@ -358,7 +372,7 @@ def _distill(
         policy.load_state_dict(st["model"])
         opt.load_state_dict(st["optim"])
         if ema is not None:
-            ema.shadow = {k: v.clone() for k, v in st["ema"].items()}
+            ema.shadow = {k: v.to(device).clone() for k, v in st["ema"].items()}
         g_data.set_state(st["g_data"])
         g_loss.set_state(st["g_loss"])
         step, wall_prev = int(st["step"]), float(st["wall_s"])
@@ -417,7 +431,7 @@ def _distill(
             for group in opt.param_groups:
                 group["lr"] = lr
             idx = torch.randint(0, n_train, (spec.batch,), generator=g_data)
-            obs, act = _rows(pool, pool.train_rows[idx])
+            obs, act = _rows(pool, pool.train_rows[idx], device)
             loss = policy.loss(obs, act, generator=g_loss)
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -537,6 +551,9 @@ def register(sub: Any) -> None:
     p.add_argument("--resume", action="store_true")
     add_spec_args(p)
     p.add_argument("--threads", type=positive_int, default=1, help="torch CPU threads")
+    p.add_argument("--device", default="cpu", type=device_arg, metavar="cpu|cuda|cuda:N|auto",
+                   help="where the policy trains (auto: CUDA when present); not part of the run's "
+                        "config, so a resume may change it")
     p.add_argument("--stop-after", type=positive_int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true")
@@ -583,9 +600,10 @@ def cmd_distill(args: Any) -> int:
     command = ["socnav-mj", "distill", *[x for d in args.data for x in ("--data", d)],
                "--out", str(args.out), "--steps", str(args.steps), "--seed", str(args.seed),
                *spec_flags(args)]  # fmt: skip
+    command += ["--device", args.device] * (args.device != "cpu")
     result = distill(args.data, args.out, spec, resume=args.resume,
                      progress=not args.no_progress, command=command, stop_after=args.stop_after,
-                     checkpoint_minutes=args.checkpoint_minutes)  # fmt: skip
+                     checkpoint_minutes=args.checkpoint_minutes, device=args.device)  # fmt: skip
     if result.get("stopped_by_signal"):  # checkpointed but unfinished: not a success for scripts
         print(f"socnav-mj distill: stopped by signal {result['stopped_by_signal']} at step "
               f"{result['step']}; checkpoint written. {resume_hint(command)}", file=sys.stderr)

@@ -67,6 +67,7 @@ from socnav_mj.pipeline.common import (
     atomic_torch_save,
     capture_rng,
     csv_truncate,
+    device_arg,
     load_checkpoint,
     obs_to_tensors,
     package_versions,
@@ -149,9 +150,9 @@ def make_config(algo: str, overrides: Mapping[str, Any], preset: str | None = No
         raise PipelineError(str(e)) from None
 
 
-def make_agent(algo: str, cfg: Any, seed: int) -> SACAgent | QSMAgent:
+def make_agent(algo: str, cfg: Any, seed: int, device: str | torch.device = "cpu") -> SACAgent | QSMAgent:
     agent_cls, _ = ALGOS[algo]
-    return agent_cls(cfg, seed=seed)
+    return agent_cls(cfg, seed=seed, device=device)
 
 
 def actor_module(agent: SACAgent | QSMAgent) -> torch.nn.Module:
@@ -201,8 +202,12 @@ class RunSpec:
     checkpoint_every_s: float = 300.0  # wall seconds between checkpoints (does not change results)
     overrides: dict[str, Any] = field(default_factory=dict)
     preset: str | None = None  # [presets.<name>] of baselines/<algo>.toml, applied before overrides
+    device: str = "cpu"  # cpu | cuda | cuda:N | auto: recorded, not part of the identity
 
     def __post_init__(self) -> None:
+        from socnav_mj.algos.runtime import resolve_device
+
+        resolve_device(self.device)  # a bad or missing device fails before any work
         if self.algo not in ALGOS:
             raise PipelineError(f"unknown algo {self.algo!r}; choose one of {sorted(ALGOS)}")
         object.__setattr__(self, "task", normalize_task(self.task))
@@ -225,6 +230,7 @@ def run_record(spec: RunSpec, cfg: Any, command: Sequence[str] | None) -> dict[s
         "checkpoint_every_s": spec.checkpoint_every_s,
         "overrides": dict(spec.overrides),
         "preset": spec.preset,
+        "device": spec.device,  # where it trained (not part of the identity: a resume may move)
         "hparams": dataclasses.asdict(cfg),
         "train_seed_offset": TRAIN_SEED_OFFSET,
         "train_episode_seed": "train_seed_offset + seed * 1_000_000 + episode",
@@ -332,7 +338,10 @@ class Pretrainer:
         command: Sequence[str] | None = None,
         log: Callable[[str], None] | None = None,
     ) -> None:
+        from socnav_mj.algos.runtime import resolve_device, tune_allocator
+
         torch.set_num_threads(1)  # 2 shared cores; also part of bit-exact reproducibility
+        tune_allocator()  # freed tensors stay in the process (same numbers, no page faults)
         self.spec, self.out, self.progress = spec, Path(out), progress
         self.log = log or (lambda msg: print(msg, file=sys.stderr))
         self.cfg = make_config(spec.algo, spec.overrides, spec.preset)
@@ -347,7 +356,7 @@ class Pretrainer:
         self.rng = np.random.default_rng(spec.seed)  # random actions and replay sampling
         self.env = make_env(spec.task, spec.robot)
         n_peds = self.env.observation_space["pedestrians"].shape[0]
-        self.agent = make_agent(spec.algo, self.cfg, spec.seed)
+        self.agent = make_agent(spec.algo, self.cfg, spec.seed, resolve_device(spec.device))
         self.replay = ReplayBuffer(self.cfg.buffer_size, n_peds)
         self.warmup = make_warmup_policy(self.cfg.warmup_policy, self.env)
         if not self.cfg.progress_shaping >= 0.0:
@@ -464,7 +473,7 @@ class Pretrainer:
             "env_steps": self.st.env_steps,
             "updates": self.st.updates,
             "hparams": dataclasses.asdict(self.cfg),
-            "actor": actor_module(self.agent).state_dict(),
+            "actor": {k: v.detach().cpu() for k, v in actor_module(self.agent).state_dict().items()},
         })  # fmt: skip
 
     # ---- logging
@@ -720,6 +729,9 @@ def register(sub: Any) -> None:
                          "--set init_alpha=0.01 (--override: deprecated alias)")
     pt.add_argument("--preset", default=None,
                     help="apply the [presets.NAME] table of baselines/<algo>.toml before --set")
+    pt.add_argument("--device", default="cpu", type=device_arg, metavar="cpu|cuda|cuda:N|auto",
+                    help="where the agent trains (auto: CUDA when present; the env stays on the CPU); "
+                         "recorded, and a resume may change it")
     pt.add_argument("--no-progress", action="store_true")
     pt.add_argument("--json", action="store_true")
     pt.set_defaults(func=cmd_pretrain)
@@ -731,7 +743,7 @@ def cmd_pretrain(args: Any) -> int:
         algo=args.algo, task=args.task, robot=args.robot, seed=args.seed, steps=args.steps,
         eval_every=args.eval_every, eval_episodes=args.eval_episodes,
         checkpoint_every_s=60.0 * args.checkpoint_every,
-        overrides=parse_overrides(args.algo, args.set), preset=args.preset,
+        overrides=parse_overrides(args.algo, args.set), preset=args.preset, device=args.device,
     )  # fmt: skip
     command = ["socnav-mj", "pretrain", "--algo", args.algo, "--task", args.task,
                "--robot", args.robot, "--seed", str(args.seed), "--steps", str(args.steps),
@@ -740,6 +752,7 @@ def cmd_pretrain(args: Any) -> int:
                "--checkpoint-every", str(args.checkpoint_every)]  # fmt: skip
     command += ["--preset", args.preset] * (args.preset is not None)
     command += [x for o in args.set for x in ("--set", o)]
+    command += ["--device", args.device] * (args.device != "cpu")
     command += ["--resume"] * bool(args.resume)
     result = train(spec, args.out, resume=args.resume, progress=not args.no_progress,
                    command=command)  # fmt: skip

@@ -4,6 +4,9 @@
 with 5 steps and η = 0 from the initial noise w ∈ R^2. With `noise=None` it draws w ~ N(0, I)
 from its own generator, which is the unsteered base policy. The wrapped `DiffusionPolicy` is
 frozen on load (no gradients, eval mode) and `checksum()` lets callers prove it never changes.
+It computes on the device its weights are on (`load_base_policy(device=...)`; the CPU by default):
+an observation goes over as one batch, the action comes back as numpy, the noise generator stays on
+the CPU (the same noise on every device).
 """
 
 from __future__ import annotations
@@ -48,20 +51,27 @@ class BasePolicy:
     def reset(self) -> None:
         pass
 
+    @property
+    def device(self) -> torch.device:
+        """Where the policy computes: the device of its weights."""
+        return next(self.policy.parameters()).device
+
     @torch.no_grad()
     def act_torch(self, obs: dict[str, Tensor], noise: Tensor) -> Tensor:
         """Batched decode: obs tensors (B, ...) and noise (B, A) -> actions (B, A)."""
         return self.policy.sample(obs, noise=noise)
 
+    @torch.inference_mode()
     def act(self, obs: dict[str, np.ndarray], noise: np.ndarray | None = None) -> np.ndarray:
         """Action(s) in [-1, 1]^A for one observation (A,) or a batch (B, A)."""
-        obs_t, batched = obs_to_torch(obs)
+        device = self.device
+        obs_t, batched = obs_to_torch(obs, device)
         batch = obs_t["robot"].shape[0]
         if noise is None:
-            w = torch.randn(batch, self.action_dim, generator=self.generator)
+            w = torch.randn(batch, self.action_dim, generator=self.generator)  # the CPU stream
         else:
             w = torch.as_tensor(np.asarray(noise, dtype=np.float32)).reshape(batch, self.action_dim)
-        action = self.act_torch(obs_t, w).numpy()
+        action = self.act_torch(obs_t, w.to(device)).cpu().numpy()
         return action if batched else action[0]
 
     def checksum(self) -> str:
@@ -80,8 +90,10 @@ def shipped_base_path() -> Path:
     )
 
 
-def load_base_policy(path: str | Path | None = None, seed: int = 0) -> BasePolicy:
-    """Load a base policy checkpoint (default: the shipped base, see `shipped_base_path`)."""
+def load_base_policy(path: str | Path | None = None, seed: int = 0,
+                     device: str | torch.device = "cpu") -> BasePolicy:
+    """Load a base policy checkpoint (default: the shipped base, see `shipped_base_path`) onto
+    `device` (a torch device; the file loads on any device, whatever it was saved from)."""
     if path is None:
         path = shipped_base_path()
         if path == PROVISIONAL_BASE:
@@ -95,5 +107,5 @@ def load_base_policy(path: str | Path | None = None, seed: int = 0) -> BasePolic
         raise FileNotFoundError(
             f"no base policy at {path}; build one with `socnav-mj build-base` or pass a path"
         )
-    policy = DiffusionPolicy.load(path, encoder_factory=make_encoder)
+    policy = DiffusionPolicy.load(path, encoder_factory=make_encoder, map_location=device)
     return BasePolicy(policy, seed=seed)

@@ -3,8 +3,10 @@
 For circle crossing with 15 pedestrians and square crossing with 30 (the task generators,
 test seeds), each episode of 60 steps (15 s at 0.25 s) is run three ways, interleaved so the
 shared machine's load hits all alike:
-  - `orca`: CrowdNav's human loop with `OrcaCrowd` (preferred velocity, ORCA solve, p += v dt),
-    the compiled (numba) step the tasks use;
+  - `orca`: CrowdNav's human loop with `OrcaCrowd` (numpy preferred velocity, the compiled
+    (numba) ORCA solve, p += v dt in numpy);
+  - `orca_advance`: the same human step as one compiled call (`OrcaCrowd.advance`, the step the
+    tasks' v1 crowd takes; bit-identical to `orca`);
   - `orca_numpy`: the same loop with the numpy reference solver (`backend="numpy"`);
   - `navground_crowd`: `socnav_mj.crowd.Crowd.step` (navground's world update plus reading the
     state back and re-targeting pedestrians near their goals: the v0 crowd's step);
@@ -57,19 +59,30 @@ def time_orca(orca: OrcaCrowd, starts: np.ndarray, goals: np.ndarray) -> float:
     return (CLOCK() - t0) / STEPS
 
 
-def time_navground(crowd: Crowd, starts: np.ndarray, goals: np.ndarray) -> tuple[float, float]:
-    """(seconds per `Crowd.step`, seconds per bare `world.update` within the same episode)."""
-    crowd.reset(starts, goals)
+def time_advance(orca: OrcaCrowd, starts: np.ndarray, goals: np.ndarray) -> float:
+    """Seconds per step of the same loop through `OrcaCrowd.advance` (one compiled call)."""
+    p, v = starts.copy(), np.zeros_like(starts)
     t0 = CLOCK()
     for _ in range(STEPS):
+        p, v = orca.advance(p, v, goals, DT)
+    return (CLOCK() - t0) / STEPS
+
+
+def time_navground(crowd: Crowd, starts: np.ndarray, goals: np.ndarray,
+                   steps: int = STEPS) -> tuple[float, float]:
+    """(seconds per `Crowd.step`, seconds per bare `world.update` within the same episode of
+    `steps` steps). benchmarks/bench_env.py uses it as navground's own loop of a task's crowd."""
+    crowd.reset(starts, goals)
+    t0 = CLOCK()
+    for _ in range(steps):
         crowd.step(DT)
-    full = (CLOCK() - t0) / STEPS
+    full = (CLOCK() - t0) / steps
     crowd.reset(starts, goals)
     world = crowd._world  # the navground world Crowd.step advances
     t0 = CLOCK()
-    for _ in range(STEPS):
+    for _ in range(steps):
         world.update(DT)
-    return full, (CLOCK() - t0) / STEPS
+    return full, (CLOCK() - t0) / steps
 
 
 FIRST_CALL = """
@@ -112,12 +125,15 @@ def main() -> None:
         orca, orca_np = OrcaCrowd(), OrcaCrowd(backend="numpy")
         crowd = Crowd(model="orca_navground")
         time_orca(orca, layouts[0].ped_starts, layouts[0].ped_goals)  # compile or load the kernel
+        time_advance(orca, layouts[0].ped_starts, layouts[0].ped_goals)
         samples: dict[str, list[float]] = {
-            "orca": [], "orca_numpy": [], "navground_crowd": [], "navground_update": []}
+            "orca": [], "orca_advance": [], "orca_numpy": [], "navground_crowd": [],
+            "navground_update": []}
         for _ in range(args.repeats):
             per = {key: [] for key in samples}
             for sc in layouts:
                 per["orca"].append(time_orca(orca, sc.ped_starts, sc.ped_goals))
+                per["orca_advance"].append(time_advance(orca, sc.ped_starts, sc.ped_goals))
                 per["orca_numpy"].append(time_orca(orca_np, sc.ped_starts, sc.ped_goals))
                 full, update = time_navground(crowd, sc.ped_starts, sc.ped_goals)
                 per["navground_crowd"].append(full)
@@ -130,10 +146,13 @@ def main() -> None:
             "us_per_step": {key: round(value, 1) for key, value in us.items()},
             "orca_vs_navground_crowd": round(us["orca"] / us["navground_crowd"], 2),
             "orca_vs_navground_update": round(us["orca"] / us["navground_update"], 2),
+            "orca_advance_vs_navground_update": round(us["orca_advance"] / us["navground_update"],
+                                                      2),
             "orca_numpy_vs_navground_update": round(us["orca_numpy"] / us["navground_update"], 2),
         }
         row = out["crowds"][name]
-        print(f"{name}: orca {us['orca']:.0f} us/step, Crowd.step {us['navground_crowd']:.0f} us, "
+        print(f"{name}: orca {us['orca']:.0f} us/step (advance {us['orca_advance']:.0f} us), "
+              f"Crowd.step {us['navground_crowd']:.0f} us, "
               f"world.update {us['navground_update']:.0f} us -> x{row['orca_vs_navground_crowd']} "
               f"vs Crowd.step, x{row['orca_vs_navground_update']} vs world.update")
     out["numba_first_call_s"] = first_call_seconds()

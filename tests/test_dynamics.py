@@ -30,6 +30,7 @@ PROFILES = (
     "derated_motors",
     "actuation_latency",
     "hitl_base",
+    "fast_solver",
 )
 MECANUM_ONLY = {"low_friction", "derated_motors"}
 
@@ -203,6 +204,27 @@ def test_profiles_compose() -> None:
 def test_bad_names_raise(spec: str) -> None:
     with pytest.raises(ValueError, match="profile"):
         apply_profile(MecanumRover(), spec)
+
+
+def test_fast_solver_switches_the_scene_to_pgs_and_keeps_the_rest() -> None:
+    """`fast_solver` changes MuJoCo's constraint solver only; the rover still drives on it."""
+    newton, pgs = MecanumRover(), apply_profile(MecanumRover(), "fast_solver")
+    base, fast = build(newton), build(pgs)
+    assert base.model.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
+    assert fast.model.opt.solver == mujoco.mjtSolver.mjSOL_PGS
+    for field in ("body_mass", "actuator_ctrlrange", "actuator_forcerange", "geom_friction"):
+        np.testing.assert_array_equal(getattr(base.model, field), getattr(fast.model, field))
+    assert fast.model.opt.timestep == base.model.opt.timestep
+    speeds = [forward_speed(r, p, [2.0])[0] for r, p in ((newton, base), (pgs, fast))]
+    assert speeds[0] == pytest.approx(speeds[1], rel=0.02) and speeds[1] > 0.9
+    later = apply_profile(make_robot("mecanum", "fast_solver"), "nominal")  # nominal keeps PGS
+    assert build(later).model.opt.solver == mujoco.mjtSolver.mjSOL_PGS
+
+
+def test_an_unknown_solver_is_refused(tmp_path: Path) -> None:
+    (tmp_path / "sor.toml").write_text('[model]\nsolver = "SOR"\n')
+    with pytest.raises(ValueError, match=r"sor.*'SOR'.*solver.*\['CG', 'Newton', 'PGS'\]"):
+        apply_profile(MecanumRover(), "sor", directory=tmp_path)
 
 
 def test_broken_or_unknown_keys_raise(tmp_path: Path) -> None:

@@ -108,8 +108,44 @@ def _check_layout(layout: str) -> None:
         raise ValueError(f"unknown scenario layout {layout!r}; choose one of {list(LAYOUTS)}")
 
 
+class _Draws:
+    """A generator's uniform doubles, read ahead in blocks and consumed in CrowdNav's order.
+
+    Legacy `RandomState` gives the same doubles drawn one by one or as arrays, so reading ahead
+    changes no value; `finish` puts the generator exactly after the doubles consumed (one state
+    save and restore per layout, where rewinding after every placement cost two per pedestrian).
+    """
+
+    BLOCK = 512
+
+    def __init__(self, rng: np.random.RandomState) -> None:
+        self.rng = rng
+        self.state = rng.get_state()
+        self.buffer = rng.random_sample(self.BLOCK)
+        self.used = 0
+
+    def peek(self, n: int) -> np.ndarray:
+        """The next `n` doubles, not consumed yet."""
+        end = self.used + n
+        if end > len(self.buffer):
+            more = self.rng.random_sample(max(end - len(self.buffer), len(self.buffer)))
+            self.buffer = np.concatenate((self.buffer, more))
+        return self.buffer[self.used:end]
+
+    def take(self, n: int) -> np.ndarray:
+        out = self.peek(n)
+        self.used += n
+        return out
+
+    def finish(self) -> None:
+        """Leave the generator where drawing the consumed doubles one by one would have."""
+        self.rng.set_state(self.state)
+        if self.used:
+            self.rng.random_sample(self.used)
+
+
 def _crowdnav_place(
-    rng: np.random.RandomState,
+    draws: _Draws,
     per_candidate: int,
     make: Callable[[np.ndarray], np.ndarray],
     taken: np.ndarray,
@@ -119,28 +155,22 @@ def _crowdnav_place(
     `taken` point is not below that point's `min_dist` (CrowdNav's `norm(...) < min_dist`), or
     None after CROWDNAV_MAX_ATTEMPTS.
 
-    Candidates are drawn in batches for speed; when one is accepted the generator is rewound and
-    advanced by exactly the draws CrowdNav makes up to it (legacy RandomState gives the same
-    doubles drawn one by one or as an array), so the next draw is CrowdNav's next draw.
+    Candidates are looked at in batches for speed (the distance test compiled,
+    `_crowd_jit.first_clear_kernel`); only the draws of the candidates up to the accepted one
+    are consumed, so the next draw is CrowdNav's next draw.
     """
+    from socnav_mj.crowd._crowd_jit import first_clear_kernel
+
     drawn = 0
     size = FIRST_BATCH
     while drawn < CROWDNAV_MAX_ATTEMPTS:
         size = min(size, CROWDNAV_MAX_ATTEMPTS - drawn)
-        state = rng.get_state()
-        cand = make(rng.random_sample((size, per_candidate)))
-        if len(taken):
-            dx = cand[:, 0:1] - taken[:, 0]
-            dy = cand[:, 1:2] - taken[:, 1]
-            ok = ~(np.sqrt(dx * dx + dy * dy) < min_dist).any(axis=1)
-        else:
-            ok = np.ones(size, dtype=bool)
-        k = int(ok.argmax())
-        if ok[k]:
-            if k < size - 1:
-                rng.set_state(state)
-                rng.random_sample((k + 1) * per_candidate)
+        cand = make(draws.peek(size * per_candidate).reshape(size, per_candidate))
+        k = first_clear_kernel(cand, taken, min_dist)
+        if k >= 0:
+            draws.take((k + 1) * per_candidate)
             return cand[k]
+        draws.take(size * per_candidate)
         drawn += size
         size = min(2 * size, MAX_BATCH)
     return None
@@ -229,13 +259,17 @@ def _circle_crowdnav(
         return cand
 
     starts = np.empty((num_pedestrians, 2))
-    for i in range(num_pedestrians):
-        m = 2 + 2 * i
-        start = _crowdnav_place(rng, 3, make, taken[:m], limits[:m])
-        if start is None:
-            raise _infeasible("circle", num_pedestrians, i, f"radius {radius} m")
-        starts[i] = taken[m] = start
-        taken[m + 1] = -start
+    draws = _Draws(rng)
+    try:
+        for i in range(num_pedestrians):
+            m = 2 + 2 * i
+            start = _crowdnav_place(draws, 3, make, taken[:m], limits[:m])
+            if start is None:
+                raise _infeasible("circle", num_pedestrians, i, f"radius {radius} m")
+            starts[i] = taken[m] = start
+            taken[m + 1] = -start
+    finally:
+        draws.finish()
     return Scenario("circle", starts, -starts)
 
 
@@ -307,13 +341,17 @@ def _square_crowdnav(
 
         return make
 
-    for i in range(num_pedestrians):
-        sign = -1.0 if rng.random_sample() > 0.5 else 1.0
-        for what, side, points in (("start", sign, positions), ("goal", -sign, goals)):
-            point = _crowdnav_place(rng, 2, maker(side), points[: i + 1], limits[: i + 1])
-            if point is None:
-                raise _infeasible("square", num_pedestrians, i, f"{what}, width {width} m")
-            points[i + 1] = point
+    draws = _Draws(rng)
+    try:
+        for i in range(num_pedestrians):
+            sign = -1.0 if draws.take(1)[0] > 0.5 else 1.0
+            for what, side, points in (("start", sign, positions), ("goal", -sign, goals)):
+                point = _crowdnav_place(draws, 2, maker(side), points[: i + 1], limits[: i + 1])
+                if point is None:
+                    raise _infeasible("square", num_pedestrians, i, f"{what}, width {width} m")
+                points[i + 1] = point
+    finally:
+        draws.finish()
     return Scenario("square", positions[1:].copy(), goals[1:].copy())
 
 

@@ -8,6 +8,8 @@ reads (``max_speed``). Edits compose the way the physics does:
 - ``[model] added_mass`` / ``added_inertia``: add to the root body ``robot`` (payloads stack);
 - ``[model] actuator_delay``: adds to the pure delay of every robot actuator (delays in series);
   if the delay is not a whole number of physics steps the timestep is divided until it is;
+- ``[model] solver``: MuJoCo's constraint solver for the scene, "Newton" (the scenes' default),
+  "CG" or "PGS" (later profile wins);
 - ``[motors] torque_scale`` / ``speed_scale``: multiply the wheel actuators' forcerange /
   ctrlrange; ``torque_limit`` / ``speed_limit`` set them to +-value first (later profile wins);
 - ``[contact] friction``: sets the sliding friction of the floor and of the robot's contact
@@ -39,11 +41,14 @@ from socnav_mj.robots.base import Robot
 PROFILE_DIR: Path = ASSETS_DIR / "dynamics"
 
 _SECTIONS: dict[str, set[str]] = {
-    "model": {"added_mass", "added_inertia", "actuator_delay"},
+    "model": {"added_mass", "added_inertia", "actuator_delay", "solver"},
     "motors": {"torque_scale", "speed_scale", "speed_limit", "torque_limit"},
     "contact": {"friction"},
 }
 _TOP_LEVEL = {"description", "dynamics", *_SECTIONS}
+#: ``[model] solver`` values: MuJoCo's constraint solvers
+SOLVERS = {"Newton": mujoco.mjtSolver.mjSOL_NEWTON, "CG": mujoco.mjtSolver.mjSOL_CG,
+           "PGS": mujoco.mjtSolver.mjSOL_PGS}
 
 
 def available_profiles(directory: Path | None = None) -> list[str]:
@@ -82,6 +87,13 @@ def _validate(name: str, data: dict[str, Any]) -> None:
                 f"allowed: {sorted(_SECTIONS[section])}"
             )
         for key, value in table.items():
+            if key == "solver":
+                if value not in SOLVERS:
+                    raise ValueError(
+                        f"dynamics profile {name!r}: bad value {value!r} for [{where}] solver; "
+                        f"choose one of {sorted(SOLVERS)}"
+                    )
+                continue
             if key == "added_inertia":
                 ok = (
                     isinstance(value, list)
@@ -128,6 +140,7 @@ class ProfileEffect:
     speed_limit: float | None = None
     torque_limit: float | None = None
     friction: float | None = None
+    solver: str | None = None
     dynamics: dict[str, Any] = field(default_factory=dict)
 
     def add(self, robot: Robot, name: str, data: dict[str, Any]) -> None:
@@ -150,6 +163,8 @@ class ProfileEffect:
             for i, v in enumerate(model.get("added_inertia", (0.0, 0.0, 0.0))):
                 self.added_inertia[i] += float(v)
             self.actuator_delay += float(model.get("actuator_delay", 0.0))
+            if "solver" in model:
+                self.solver = str(model["solver"])
             motors = table.get("motors", {})
             if "speed_limit" in motors:
                 self.speed_limit = float(motors["speed_limit"])
@@ -170,6 +185,8 @@ class ProfileEffect:
             out["actuator_delay"] = round(self.actuator_delay, 9)
         if self.friction is not None:
             out["friction"] = self.friction
+        if self.solver is not None:
+            out["solver"] = self.solver
         if self.torque_scale != 1.0:
             out["motor_torque_scale"] = self.torque_scale
         if self.speed_scale != 1.0:
@@ -202,6 +219,8 @@ class ProfileEffect:
                     actuator.delay = delay - _DELAY_EPS
                     # the ring buffer must span the delay, or MuJoCo silently shortens it
                     actuator.nsample = max(actuator.nsample, math.ceil(delay / dt - 1e-6) + 2)
+        if self.solver is not None:
+            spec.option.solver = SOLVERS[self.solver]
         if self.friction is not None:
             prefix = robot.contact_geom_prefix
             floor = spec.geom("floor")

@@ -379,15 +379,22 @@ class SocialNavigation(base.Task):
             arrived = np.linalg.norm(crowd.goals - crowd.positions, axis=1) <= flow.arrive_tolerance
         if not arrived.any():
             return False
+        from socnav_mj.crowd._crowd_jit import clear_of_kernel
+
         moved = False
-        blockers = [crowd.positions[~arrived], self.robot_state.position[None]]
-        for i in np.flatnonzero(arrived):
-            others = np.vstack(blockers)
+        walking = crowd.positions[~arrived]
+        entering = np.flatnonzero(arrived)
+        # the blockers: pedestrians still walking, the robot, then each entry placed
+        others = np.empty((len(walking) + 1 + len(entering), 2))
+        m = len(walking) + 1
+        others[: m - 1], others[m - 1] = walking, self.robot_state.position
+        for i in entering:
             for _ in range(flow.entry_attempts):
                 start, goal = flow.entry(self.random, self._directions[i])
-                if np.min(np.linalg.norm(others - start, axis=1)) >= flow.min_gap:
+                if clear_of_kernel(others[:m], start[0], start[1], flow.min_gap):
                     crowd.teleport(int(i), start, goal)
-                    blockers.append(start[None])
+                    others[m] = start
+                    m += 1
                     moved = True
                     break
         return moved

@@ -166,7 +166,8 @@ def _random_steps(rng, n, trials):
 @pytest.mark.parametrize("n", [1, 5, 30])
 def test_compiled_step_geometry_equals_the_numpy_definitions(n):
     """The task's compiled step (`_step_jit.step_geometry`) gives bit for bit the minimum of
-    `swept_clearance`, `convention_violated` for either side and the corridor arrivals."""
+    `swept_clearance`, `convention_violated` for either side and the corridor arrivals, and
+    writes the pedestrians' mocap rows and nothing else."""
     from socnav_mj.suite._step_jit import CONVENTION_CODES, step_geometry
 
     rng = np.random.default_rng(n)
@@ -177,10 +178,13 @@ def test_compiled_step_geometry_equals_the_numpy_definitions(n):
         for convention in ("keep_left", "keep_right", "none"):
             cfg = RewardConfig(convention=convention)
             arrived = np.zeros(n, dtype=bool)
+            mocap, rows = np.zeros((n + 2, 3)), np.arange(1, n + 1)
             got, violated, count = step_geometry(
                 ps, pe, rs, re, 0.6, CONVENTION_CODES[convention], cfg.passing_longitudinal,
-                cfg.passing_lateral, goals, 0.5, arrived)
+                cfg.passing_lateral, goals, 0.5, arrived, mocap, rows)
             assert np.float64(got).view(np.int64) == np.float64(want).view(np.int64)
+            np.testing.assert_array_equal(mocap[1:-1, :2], pe)  # the pedestrians' poses
+            assert not mocap[[0, -1]].any() and not mocap[:, 2].any()
             assert violated == convention_violated(cfg, re, pe)
             np.testing.assert_array_equal(arrived, np.linalg.norm(goals - pe, axis=1) <= 0.5)
             assert count == arrived.sum()

@@ -29,13 +29,16 @@ CONVENTION_CODES = {"none": 0, "area": 0, "keep_left": 1, "keep_right": 2}
 def step_geometry(ped_start: np.ndarray, ped_end: np.ndarray, robot_start: np.ndarray,
                   robot_end: np.ndarray, radii_sum: float, convention: int, longitudinal: float,
                   lateral: float, goals: np.ndarray, arrive_tolerance: float,
-                  arrived: np.ndarray) -> tuple[float, bool, int]:
+                  arrived: np.ndarray, mocap: np.ndarray,
+                  mocap_rows: np.ndarray) -> tuple[float, bool, int]:
     """(minimum swept clearance, keep-side convention broken, number of corridor arrivals).
 
     The clearance is `rewards.swept_clearance(...).min()`; the convention (1 keep-left, 2
     keep-right, 0 none) is `rewards.convention_violated` at `robot_end` against `ped_end`;
     `arrived[i]` is set where pedestrian i is within `arrive_tolerance` of its goal (pass a
     negative tolerance to skip it). NaN anywhere makes the clearance NaN, as numpy's min does.
+    Pedestrian i's end position is also written to x, y of `mocap[mocap_rows[i]]` (MjData's
+    mocap_pos, for rendering).
     """
     rsx, rsy = robot_start[0], robot_start[1]
     rex, rey = robot_end[0], robot_end[1]
@@ -59,6 +62,8 @@ def step_geometry(ped_start: np.ndarray, ped_end: np.ndarray, robot_start: np.nd
             best = math.nan
         elif clearance < best:
             best = clearance
+        mocap[mocap_rows[i], 0] = ped_end[i, 0]
+        mocap[mocap_rows[i], 1] = ped_end[i, 1]
         rx = ped_end[i, 0] - rex
         ry = ped_end[i, 1] - rey
         if convention and abs(ry) <= longitudinal and abs(rx) <= lateral:

@@ -244,6 +244,7 @@ class SocialNavigation(base.Task):
             # pedestrian bodies are added in order, so their mocap rows are one contiguous slice
             contiguous = len(rows) and np.array_equal(rows, np.arange(rows[0], rows[0] + len(rows)))
             self._mocap_rows = slice(int(rows[0]), int(rows[0]) + len(rows)) if contiguous else rows
+            self._mocap_row_ids = np.asarray(rows, dtype=np.int64)  # for the compiled step
             self._mocap_pos = physics.data.mocap_pos
         self._directions = np.sign(sc.ped_goals[:, 1] - sc.ped_starts[:, 1])
         self._write_mocap(physics)
@@ -284,14 +285,14 @@ class SocialNavigation(base.Task):
         crowd = self.crowd
         if self.num_pedestrians:
             longitudinal, lateral = self._passing
-            clearance, violated, arrivals = self._step_geometry(
+            clearance, violated, arrivals = self._step_geometry(  # also writes the mocap poses
                 self._ped_start, crowd.positions, self._robot_start, position, self._radii_sum,
                 self._convention_code, longitudinal, lateral, crowd.goals,
-                self._arrive_tolerance, self._arrived)
+                self._arrive_tolerance, self._arrived, self._mocap_pos, self._mocap_row_ids)
             self.min_clearance = clearance
             if arrivals and self._corridor_reentries(self._arrived):
                 violated = convention_violated(self.reward_config, position, crowd.positions)
-            self._mocap_pos[self._mocap_rows, 0:2] = crowd.positions
+                self._write_mocap(physics)
         else:
             self.min_clearance = math.inf
             violated = False
@@ -299,8 +300,8 @@ class SocialNavigation(base.Task):
             violated = convention_violated(self.reward_config, position, crowd.positions)
         self.step_count += 1
         self.nav_time = self.step_count * self.control_dt
-        goal = self.scenario.robot_goal
-        goal_distance = math.hypot(goal[0] - position[0], goal[1] - position[1])
+        (gx, gy), (px, py) = self.scenario.robot_goal.tolist(), position.tolist()
+        goal_distance = math.hypot(gx - px, gy - py)  # Python floats: no numpy scalar math
         self.collision = self.min_clearance < 0.0
         self.success = (not self.collision) and goal_distance <= cfg.radius
         self.violation = violated
@@ -331,8 +332,8 @@ class SocialNavigation(base.Task):
         state = self.robot_state
         c, s = math.cos(state.yaw), math.sin(state.yaw)
         (px, py), (vx, vy) = state.position.tolist(), state.velocity.tolist()
-        goal = self.scenario.robot_goal
-        gx, gy = goal[0] - px, goal[1] - py
+        goal_x, goal_y = self.scenario.robot_goal.tolist()
+        gx, gy = goal_x - px, goal_y - py
         gx, gy = c * gx + s * gy, -s * gx + c * gy  # world -> robot frame
         robot = np.array(
             (gx, gy, math.atan2(gy, gx), c * vx + s * vy, -s * vx + c * vy), dtype=np.float32

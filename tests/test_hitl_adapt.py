@@ -186,3 +186,13 @@ def test_the_shipped_base_policy_drives_the_hitl_env() -> None:
     assert ep.steps >= 1 and np.isfinite(ep.ret)
     assert ep.success or ep.collision or ep.timeout or env._left_area
     env.close()
+
+
+def test_a_fresh_start_into_a_run_is_refused_before_anything_is_written(files, reference) -> None:
+    from socnav_mj.pipeline.common import RunDirError
+
+    record = reference["dsrl"] / "hitl.json"
+    before = record.read_text()
+    with pytest.raises(RunDirError, match="already holds a run"):
+        run(files, reference["dsrl"].parent, "dsrl", "--set", "learning_starts=11")
+    assert record.read_text() == before

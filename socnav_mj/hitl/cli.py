@@ -214,15 +214,24 @@ def _record(hs: HitlSettings, args: argparse.Namespace) -> dict[str, Any]:
 def _dds_fields(args: argparse.Namespace) -> dict[str, Any]:
     """The DdsConfig fields the command line sets besides domain and interface."""
     return {"cmd_vel_topic": args.cmd_vel_topic, "odom_topic": args.odom_topic,
-            "use_sim_time": not args.wall_clock}
+            "odom_frame": args.odom_frame, "use_sim_time": not args.wall_clock,
+            "peers": tuple(args.peer)}
 
 
 def _check_record(seed_dir: Path, record: dict[str, Any], resume: bool) -> None:
     """hitl.json: the HITL settings of the run; a resume must use the same (the link may change)."""
-    from socnav_mj.pipeline.common import ConfigMismatchError, atomic_write_json
+    from socnav_mj.pipeline.adapt import SEED_DATA
+    from socnav_mj.pipeline.common import ConfigMismatchError, RunDirError, atomic_write_json
 
     path = seed_dir / HITL_RECORD
-    if resume and path.is_file():
+    found = [n for n in SEED_DATA if (seed_dir / n).exists()]
+    if not resume and found:  # adapt would refuse it too: say so before touching anything
+        raise RunDirError(f"{seed_dir} already holds a run ({', '.join(found)}); pass --resume "
+                          "to continue it or pick a new --out")
+    if resume and not path.is_file():
+        raise RunDirError(f"cannot resume {seed_dir} as a HITL run: it has no {HITL_RECORD} (a "
+                          "simulated `socnav-mj adapt` run resumes with `socnav-mj adapt`)")
+    if resume:
         old = json.loads(path.read_text())
         if old["settings"] != record["settings"]:
             diff = sorted(k for k in set(old["settings"]) | set(record["settings"])
@@ -239,15 +248,16 @@ def _check_record(seed_dir: Path, record: dict[str, Any], resume: bool) -> None:
 
 def _command_line(args: argparse.Namespace) -> list[str]:
     cmd = ["socnav-mj", "hitl", "adapt", "--method", args.method, "--task", args.task,
-           "--episodes", str(args.episodes), "--seeds", *map(str, args.seeds), "--out", str(args.out),
-           "--link", args.link]
-    for flag, value in (("--base", args.base), ("--settings", args.settings),
+           "--seeds", *map(str, args.seeds), "--out", str(args.out), "--link", args.link]
+    for flag, value in (("--episodes", args.episodes), ("--base", args.base),
+                        ("--settings", args.settings),
                         ("--update-schedule", args.update_schedule), ("--window", args.window)):
         cmd += [flag, str(value)] if value is not None else []
     if args.link == "dds":
         cmd += ["--domain-id", str(args.domain_id), "--interface", str(args.interface),
-                "--cmd-vel-topic", args.cmd_vel_topic, "--odom-topic", args.odom_topic]
-        cmd += ["--wall-clock"] * args.wall_clock
+                "--cmd-vel-topic", args.cmd_vel_topic, "--odom-topic", args.odom_topic,
+                "--odom-frame", args.odom_frame]
+        cmd += ["--wall-clock"] * args.wall_clock + [x for p in args.peer for x in ("--peer", p)]
     cmd += [x for o in args.set for x in ("--set", o)]
     cmd += ["--traj-window", str(args.traj_window), "--threads", str(args.threads)]
     cmd += ["--max-faults", str(args.max_faults)] * (args.max_faults > 0)
@@ -409,6 +419,10 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     ad.add_argument("--cmd-vel-topic", default="cmd_vel", help="the base's velocity command topic")
     ad.add_argument("--odom-topic", default="odom",
                     help="the base's odometry topic (nav_msgs/Odometry, e.g. a localised pose)")
+    ad.add_argument("--odom-frame", default="odom",
+                    help="frame of the odometry pose and the markers ('map' for a localised pose)")
+    ad.add_argument("--peer", action="append", default=[], metavar="ADDRESS",
+                    help="the base's address for unicast discovery (networks without multicast)")
     ad.add_argument("--wall-clock", action="store_true",
                     help="the base publishes no /clock: the link clock is this machine's wall "
                          "clock (synchronise it with the base's, e.g. chrony)")

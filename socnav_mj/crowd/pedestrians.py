@@ -231,7 +231,12 @@ class Crowd:
             self._refresh_index()
         self._world.update(dt)
         previous = self.positions
-        self.positions = np.array([a.position for a in self._agents], dtype=np.float64).reshape(-1, 2)
+        if self._agents:  # navground's float32 positions, joined then widened (exact; 2x cheaper
+            # than np.array of the per-agent arrays)
+            self.positions = np.concatenate([a.position for a in self._agents]).reshape(
+                -1, 2).astype(np.float64)
+        else:
+            self.positions = np.zeros((0, 2))
         # Omnidirectional navground agents move by exactly velocity * dt, so the finite
         # difference is their velocity over the step (and costs half the Python reads).
         self.velocities = (self.positions - previous) / dt

@@ -42,6 +42,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from socnav_mj.nets.mlp import run_sequential
 from socnav_mj.nets.noise import randint, randn
 
 __all__ = [
@@ -200,15 +201,6 @@ class DiffusionConfig:
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"mish": nn.Mish, "silu": nn.SiLU}
 
 
-def _act_inplace(layer: nn.Module, x: Tensor) -> Tensor:
-    """`layer(x)` computed into x for the activations we build (bit-identical: the same kernels)."""
-    if isinstance(layer, nn.SiLU):
-        return nn.functional.silu(x, inplace=True)
-    if isinstance(layer, nn.Mish):
-        return nn.functional.mish(x, inplace=True)
-    return layer(x)
-
-
 class ActionNormalizer(nn.Module):
     """Affine map between env actions in [low, high] and the model's [−1, 1] (needed for x0 clipping)."""
 
@@ -268,12 +260,10 @@ class Denoiser(nn.Module):
         Without autograd (decoding) the activations work in place on each Linear's output: the same
         numbers, one (N, H) allocation fewer per layer and step.
         """
-        h = self.in_x(x_t).add_(features) if not torch.is_grad_enabled() else self.in_x(x_t) + features
         if torch.is_grad_enabled():
-            return self.trunk(h)
-        for layer in self.trunk:
-            h = layer(h) if isinstance(layer, nn.Linear) else _act_inplace(layer, h)
-        return h
+            return self.trunk(self.in_x(x_t) + features)
+        h = nn.functional.linear(x_t, self.in_x.weight, self.in_x.bias).add_(features)
+        return run_sequential(self.trunk, h, owned=True)  # functional, activations in place
 
     def forward(self, x_t: Tensor, t: Tensor, cond: Tensor) -> Tensor:
         """x_t (B, A), t (B,) int64, cond (B, C) -> ε̂ (B, A)."""

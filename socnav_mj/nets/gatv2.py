@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .mlp import mlp
+from .mlp import mlp, run_sequential
 
 
 def _glorot_(t: Tensor) -> None:
@@ -104,20 +104,20 @@ class DenseGATv2Conv(nn.Module):
         x_dst = x if x_dst is None else x_dst
         nd = x_dst.shape[1]
         h, c = self.heads, self.out_dim
-        xl = self.lin_l(x)  # (B, Ns, H*C)
-        xr = self.lin_r(x_dst)  # (B, Nd, H*C)
+        xl = F.linear(x, self.lin_l.weight, self.lin_l.bias)  # (B, Ns, H*C)
+        xr = F.linear(x_dst, self.lin_r.weight, self.lin_r.bias)  # (B, Nd, H*C)
         z = xr.unsqueeze(2) + xl.unsqueeze(1)  # (B, Nd, Ns, H*C)
         # in place (the same numbers, one (B, Nd, Ns, H*C) tensor fewer): the add's backward needs no
         # output and LeakyReLU's reads only its result, which autograd allows for a positive slope
         z = F.leaky_relu(z, self.negative_slope, inplace=self.negative_slope > 0)
         # per-head dot with att as one matmul against a block-diagonal (H*C, H) matrix (faster on CPU
         # than mul + sum): att_bd[h*C + c, k] = att[h, c] * [h == k]
-        eye_h = torch.eye(h, dtype=x.dtype, device=x.device)
+        eye_h = self._eye(h, h, x.dtype, x.device)
         att_bd = (self.att[0].unsqueeze(-1) * eye_h.unsqueeze(1)).reshape(h * c, h)
         score = z @ att_bd  # (B, Nd, Ns, H)
 
         # edge j -> i iff both present, or i == j (self loop on every node).
-        eye = torch.eye(nd, ns, dtype=torch.bool, device=x.device)  # (Nd, Ns)
+        eye = self._eye(nd, ns, torch.bool, x.device)  # (Nd, Ns)
         present = node_mask.bool()
         adj = (present[:, :nd, None] & present[:, None, :]) | eye  # (B, Nd, Ns)
         score = score.masked_fill_(~adj.unsqueeze(-1), float("-inf"))  # in place on the matmul's output
@@ -133,6 +133,16 @@ class DenseGATv2Conv(nn.Module):
         if return_attention:
             return out, alpha.permute(0, 3, 1, 2)  # (B, H, Nd, Ns)
         return out
+
+    def _eye(self, n: int, m: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+        """torch.eye(n, m), made once per shape, dtype and device (a constant: the same numbers; at
+        batch 1 its two allocations per call were a tenth of an encoder pass)."""
+        key = (n, m, dtype, device)
+        cache = self.__dict__.setdefault("_eyes", {})
+        if key not in cache:
+            with torch.inference_mode(False), torch.no_grad():
+                cache[key] = torch.eye(n, m, dtype=dtype, device=device)
+        return cache[key]
 
     def extra_repr(self) -> str:
         return f"{self.in_dim}, {self.out_dim}, heads={self.heads}, concat={self.concat}"
@@ -173,8 +183,8 @@ class GraphEncoder(nn.Module):
         robot, peds, mask = obs["robot"], obs["pedestrians"], obs["mask"]  # (B,5) (B,N,4) (B,N)
         present = mask > 0.5  # (B, N) bool
         peds = torch.where(present.unsqueeze(-1), peds, peds.new_zeros(()))
-        r = self.robot_mlp(robot)  # (B, E)
-        x = torch.cat([r.unsqueeze(1), self.ped_mlp(peds)], dim=1)  # (B, 1+N, E)
+        r = run_sequential(self.robot_mlp, robot)  # (B, E)
+        x = torch.cat([r.unsqueeze(1), run_sequential(self.ped_mlp, peds)], dim=1)  # (B, 1+N, E)
         robot_present = torch.ones(present.shape[0], 1, dtype=torch.bool, device=present.device)
         node_mask = torch.cat([robot_present, present], dim=1)  # (B, 1+N)
         for layer in self.gat[:-1]:

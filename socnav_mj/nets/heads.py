@@ -13,7 +13,7 @@ from contextlib import contextmanager
 import torch
 from torch import Tensor, nn
 
-from .mlp import mlp
+from .mlp import mlp, run_sequential
 from .noise import randn
 from .normalization import PenultimateNorm
 
@@ -79,7 +79,7 @@ class GaussianActor(nn.Module):
 
     def forward(self, obs: Obs) -> tuple[Tensor, Tensor]:
         """Pre-tanh mean (B, A) and clamped log std (B, A)."""
-        h = self.pnorm(self.trunk(self.encoder(obs)))  # (B, H)
+        h = self.pnorm(run_sequential(self.trunk, self.encoder(obs)))  # (B, H)
         log_std = self.log_std(h).clamp(self.log_std_min, self.log_std_max)
         return self.mu(h), log_std
 
@@ -153,7 +153,7 @@ class TwinQ(nn.Module):
         """(q1, q2), each (B,), from precomputed features and an action (B, A)."""
         x1 = torch.cat([feats[0], action], dim=-1)  # (B, F + A)
         x2 = x1 if feats[1] is feats[0] else torch.cat([feats[1], action], dim=-1)  # shared encoder: once
-        return self.q1(x1).squeeze(-1), self.q2(x2).squeeze(-1)
+        return run_sequential(self.q1, x1).squeeze(-1), run_sequential(self.q2, x2).squeeze(-1)
 
     def forward(self, obs: Obs, action: Tensor) -> tuple[Tensor, Tensor]:
         return self.q_from_features(self.features(obs), action)

@@ -1,15 +1,17 @@
 """How fast a HITL episode runs: in process, and over DDS against a time-scaled stand-in.
 
-The shipped base policy drives `HitlEnv` (Corridor5KeepLeft, the paper's HITL task) for a few
-episodes (seeds 2000..): in process (the stand-in stepped on a simulated clock, as fast as the
-CPU allows), then over DDS against `socnav-mj hitl standin --time-scale S` for each S. Per
+The shipped base policy drives `HitlEnv` (Corridor5KeepLeft, the paper's HITL task) on seeds
+2000..: 20 episodes in process (the stand-in stepped on a simulated clock, as fast as the CPU
+allows; also the base's outcomes on the HITL task), then a few over DDS against
+`socnav-mj hitl standin --time-scale S` for each S. Per
 setting: link seconds per wall second over the episodes and their drive-backs, the command
 latency on the link clock (tick -> command sent: the policy's inference x S), the lateness of
 the control ticks, odometry age, overruns (a command more than one period late: a fault), and
 the stand-in's achieved scale and slips. Also: the wall time the paper's experiment (500
 episodes, each with its paired base episode and both drive-backs) would take at that speed.
 
-    python benchmarks/bench_hitl_timescale.py [--episodes 4] [--scales 5 10 20]
+    python benchmarks/bench_hitl_timescale.py [--episodes 4] [--in-process-episodes 20]
+        [--scales 5 10 20]
 
 Writes benchmarks/results/hitl_timescale.json.
 """
@@ -64,7 +66,6 @@ def episodes(env: HitlEnv, policy, n: int) -> dict:
         return {"p50": round(float(np.percentile(a, 50)), 4),
                 "p95": round(float(np.percentile(a, 95)), 4), "max": round(float(a.max()), 4)}
 
-    per_pair = 2 * link_s / n  # one training episode and its paired base episode, with drive-backs
     return {
         "episodes": n, "steps": steps, "outcomes": outcomes, "faults": faults,
         "link_s": round(link_s, 2), "wall_s": round(wall_s, 2),
@@ -72,14 +73,14 @@ def episodes(env: HitlEnv, policy, n: int) -> dict:
         "wall_per_episode_s": round(wall_s / n, 2),
         "cmd_latency_link_s": stats(lat), "tick_late_link_s": stats(late),
         "odom_age_link_s": stats(age),
-        "paper_500_episode_pairs_h": round(PAPER_EPISODES * per_pair / (link_s / wall_s) / 3600,
-                                           2),
+        "link_s_per_episode": round(link_s / n, 2),
     }
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--episodes", type=int, default=4)
+    parser.add_argument("--episodes", type=int, default=4, help="episodes per DDS time scale")
+    parser.add_argument("--in-process-episodes", type=int, default=20)
     parser.add_argument("--scales", type=float, nargs="+", default=[5.0, 10.0, 20.0])
     args = parser.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -96,8 +97,11 @@ def main() -> int:
               "policy": "shipped base (base_qsm_multiseed)"}
     env = HitlEnv("Corridor5KeepLeft", signals=SignalLatch())
     run_episode(env, policy, 1999)  # warm-up (first calls), not counted
-    result["in_process"] = episodes(env, policy, args.episodes)
+    result["in_process"] = episodes(env, policy, args.in_process_episodes)
     print(json.dumps(result["in_process"]), flush=True)
+    # the paper's experiment: 500 training episodes, each with its paired base episode, each
+    # episode with its drive-back; its length from the in-process episodes (a larger sample)
+    per_pair = 2 * result["in_process"]["link_s_per_episode"]
     env.close()
     result["dds"] = []
     for k, scale in enumerate(args.scales):
@@ -121,8 +125,12 @@ def main() -> int:
         standin = json.loads(out.strip().splitlines()[-1])
         row["standin"] = {k: standin[k] for k in ("achieved_scale", "slips", "max_lag_wall_s",
                                                   "watchdog_trips")}
+        row["paper_500_episode_pairs_h"] = round(
+            PAPER_EPISODES * per_pair / row["link_per_wall"] / 3600, 2)
         result["dds"].append(row)
         print(json.dumps(row), flush=True)
+    result["in_process"]["paper_500_episode_pairs_h"] = round(
+        PAPER_EPISODES * per_pair / result["in_process"]["link_per_wall"] / 3600, 2)
     result["load_average_end"] = os.getloadavg()
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(result, indent=1) + "\n")

@@ -63,8 +63,9 @@ def build(profile: str):
     return robot, physics
 
 
-def run(robot, physics, sim_seconds: float, seed: int) -> dict:
-    """Drive for `sim_seconds` with a new random command every control step; time the steps."""
+def run(robot, physics, sim_seconds: float, seed: int, clock=time.perf_counter) -> dict:
+    """Drive for `sim_seconds` with a new random command every control step; time the steps
+    with `clock` (wall time by default; the solver comparison reads process CPU time)."""
     rng = np.random.default_rng(seed)
     n_sub = int(round(CONTROL_DT / physics.model.opt.timestep))
     n_control = int(round(sim_seconds / CONTROL_DT))
@@ -72,12 +73,12 @@ def run(robot, physics, sim_seconds: float, seed: int) -> dict:
         robot.reset(physics, np.zeros(2), 0.0)
     commands = rng.uniform(-0.7, 0.7, size=(n_control, 2))
     ncon = []
-    start = time.perf_counter()
+    start = clock()
     for command in commands:
         robot.apply_command(physics, command)
         physics.step(n_sub)
         ncon.append(physics.data.ncon)
-    elapsed = time.perf_counter() - start
+    elapsed = clock() - start
     return {
         "seconds": elapsed,
         "us_per_mj_step": elapsed / (n_control * n_sub) * 1e6,
@@ -201,7 +202,8 @@ def compare_solvers(episodes: int, repeats: int, seconds: float,
     speed: dict[str, list[float]] = {name: [] for name in profiles}
     for i in range(repeats):  # interleaved: load hits both alike
         for name, (robot, physics) in built.items():
-            speed[name].append(run(robot, physics, seconds, seed=i)["us_per_mj_step"])
+            speed[name].append(run(robot, physics, seconds, seed=i,
+                                   clock=time.process_time)["us_per_mj_step"])
     best = {name: min(values) for name, values in speed.items()}
     track = {name: {case: tracking(*built[name], command, yaw_rate)
                     for case, (command, yaw_rate) in TRACKING_CASES.items()}
@@ -210,6 +212,9 @@ def compare_solvers(episodes: int, repeats: int, seconds: float,
         warnings.simplefilter("ignore")  # gymnasium: v0 is out of date
         envs = {name: SocNavEnv(task, robot="mecanum", dynamics=profile)
                 for name, profile in profiles.items()}
+    import torch
+
+    torch.set_num_threads(1)  # idle intra-op threads would count in the env steps' CPU time
     policy = episode_seeded(load_base_policy())
     rows, step_s, steps = [], dict.fromkeys(profiles, 0.0), dict.fromkeys(profiles, 0)
     for seed in range(1000, 1000 + episodes):

@@ -24,7 +24,9 @@ times a fresh process's first env step with an empty and with a warm numba cache
 
     python benchmarks/bench_env.py [--quick] [--rounds 5] [--out benchmarks/results/env.json]
 
-`run(quick=False)` returns the result dict (and writes nothing); `main()` is the command line.
+`run(quick=False)` returns the result dict (and writes nothing): what another harness calls.
+`main(argv)` is the command line (it parses `argv`, by default this process's arguments, and
+writes the JSON).
 """
 
 from __future__ import annotations

@@ -2,14 +2,15 @@
 
 Model "orca" (the tasks' crowd from task version v1) moves pedestrians exactly as CrowdNav's
 ORCA humans do: each step, CrowdNav's preferred velocity (towards the goal, min(1, distance)
-m/s), one synchronous RVO2 solve (`OrcaCrowd.step`, a compiled kernel), then p += v dt. No
-navground world is built; `reset` and `teleport` only set arrays. With `robot_visible` the robot
+m/s), one synchronous RVO2 solve, then p += v dt, all in one compiled call (`OrcaCrowd.advance`).
+No navground world is built; `reset` and `teleport` only set arrays. With `robot_visible` the robot
 is an extra sensed RVO2 agent (its body radius + CrowdNav's 0.01 m), not solved for.
 
 Models "orca_navground" (the tasks' crowd at v0), "social_force" and "hrvo" run navground.
 One `navground.sim.World` holds every pedestrian; `Crowd.step` is one `world.update(dt)` call,
 so the per-agent work (neighbour search, ORCA's linear programs) runs in C++. The only Python per
-step is reading positions and velocities, and re-targeting the few pedestrians within 1 m of
+step is reading positions back (about 0.8 us per agent through navground's bindings, as much again
+as the update itself on Circle15), and re-targeting the few pedestrians within 1 m of
 their goals (below).
 
 "orca_navground" uses CrowdNav's settings for ORCA humans (crowd_sim/envs/policy/orca.py): radius

@@ -420,8 +420,9 @@ class DiffusionPolicy(nn.Module):
         self._check_noise(noise, cond.shape[0])
         x = noise.to(dtype=cond.dtype, device=cond.device)
         cond_h, time_h = self._step_features(cond)  # (B, H), (K, H)
+        features = cond_h.unsqueeze(1) + time_h  # (B, K, H): every step's sum in one op, same values
         for k in range(self.num_inference_steps):
-            x = self._deterministic_step(x, cond_h + time_h[k], k)
+            x = self._deterministic_step(x, features[:, k], k)
         return self.normalizer.unnormalize(x)
 
     @torch.no_grad()

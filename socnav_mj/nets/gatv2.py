@@ -112,9 +112,7 @@ class DenseGATv2Conv(nn.Module):
         z = F.leaky_relu(z, self.negative_slope, inplace=self.negative_slope > 0)
         # per-head dot with att as one matmul against a block-diagonal (H*C, H) matrix (faster on CPU
         # than mul + sum): att_bd[h*C + c, k] = att[h, c] * [h == k]
-        eye_h = self._eye(h, h, x.dtype, x.device)
-        att_bd = (self.att[0].unsqueeze(-1) * eye_h.unsqueeze(1)).reshape(h * c, h)
-        score = z @ att_bd  # (B, Nd, Ns, H)
+        score = z @ self._att_block_diagonal(x.dtype)  # (B, Nd, Ns, H)
 
         # edge j -> i iff both present, or i == j (self loop on every node).
         eye = self._eye(nd, ns, torch.bool, x.device)  # (Nd, Ns)
@@ -133,6 +131,26 @@ class DenseGATv2Conv(nn.Module):
         if return_attention:
             return out, alpha.permute(0, 3, 1, 2)  # (B, H, Nd, Ns)
         return out
+
+    def _att_block_diagonal(self, dtype: torch.dtype) -> Tensor:
+        """att as the (H*C, H) block-diagonal matrix of the score matmul. A frozen layer's (the base's)
+        is made once per `att` storage and in-place version (load_state_dict and .to() move them on);
+        a trainable one every call, for its graph (an optimiser's fused step keeps the version)."""
+        h, c = self.heads, self.out_dim
+
+        def build() -> Tensor:
+            eye_h = self._eye(h, h, dtype, self.att.device)
+            return (self.att[0].unsqueeze(-1) * eye_h.unsqueeze(1)).reshape(h * c, h)
+
+        if self.att.requires_grad:
+            return build()
+        key = (self.att.data_ptr(), self.att._version, dtype)
+        cached = self.__dict__.get("_att_bd")
+        if cached is None or cached[0] != key:
+            with torch.inference_mode(False), torch.no_grad():
+                cached = (key, build())
+            self.__dict__["_att_bd"] = cached
+        return cached[1]
 
     def _eye(self, n: int, m: int, dtype: torch.dtype, device: torch.device) -> Tensor:
         """torch.eye(n, m), made once per shape, dtype and device (a constant: the same numbers; at

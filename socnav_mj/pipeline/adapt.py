@@ -807,7 +807,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--cache-base-features", action="store_true",
                    help="store the frozen base's encodings of s and s' in the replay instead of "
                         "re-encoding them every gradient step (DSRL, residual RL, Policy Decorator: "
-                        "~10 %% less update time, last-bit rounding differences; docs/performance.md)")
+                        "1.1-1.3x faster DSRL updates on Circle15, last-bit rounding differences; "
+                        "docs/performance.md)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_adapt)

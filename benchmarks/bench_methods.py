@@ -12,7 +12,8 @@ the real loop: warm-up, acting, updates, paired base episodes) measures
   length and its measured seconds per learning-phase episode are recorded too. A rollouts method
   runs two whole update cycles (2 x its `episodes_per_update`) and is timed over them.
 DSRL runs first and last (the machine is shared: its two runs bracket the others, their mean is the
-reference of the ratios). A method whose run fails is recorded with the error, the others go on.
+reference of the ratios). The loop's timers read process CPU time here (`time.perf_counter` points at
+`time.process_time` during the runs), so other jobs on the machine do not count against a method. A method whose run fails is recorded with the error, the others go on.
 Base: the shipped base if present, else a random-weight base of the shipped architecture (then
 episodes are assumed 40 steps long; see bench_dsrl.py).
 
@@ -64,11 +65,16 @@ def measure(method: str, base: Any, episodes: int, learning_starts: int) -> dict
     per_update = getattr(cfg, "episodes_per_update", None)
     if learns_from == "rollouts" and per_update:  # two whole cycles, whatever --episodes says
         settings.episodes = 2 * int(per_update)
+    wall_clock = time.perf_counter
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / "seed_0"
-        t0 = time.perf_counter()
-        summary = adapt_seed(settings, 0, run_dir, progress=False, base=base)
-        wall = time.perf_counter() - t0
+        t0 = wall_clock()
+        time.perf_counter = time.process_time  # the loop's timers: CPU seconds of this process
+        try:
+            summary = adapt_seed(settings, 0, run_dir, progress=False, base=base)
+        finally:
+            time.perf_counter = wall_clock
+        wall = wall_clock() - t0
         with open(run_dir / "episodes.csv", newline="") as f:
             rows = list(csv.DictReader(f))
         with open(run_dir / "base_episodes.csv", newline="") as f:
@@ -166,7 +172,8 @@ def main() -> None:
     out = {
         "setup": {
             "task": TASK, "robot": ROBOT, "base": base_kind, "episodes": a.episodes,
-            "learning_starts": a.learning_starts, "torch_threads": 1, "torch": torch.__version__,
+            "learning_starts": a.learning_starts, "torch_threads": 1, "timers": "process CPU time",
+            "torch": torch.__version__,
             "python": platform.python_version(), "cpu_count": os.cpu_count(),
             "load_average_1min": os.getloadavg()[0], "episode_steps_for_extrapolation": ep_len,
             "order": order,

@@ -73,12 +73,16 @@ def summary() -> dict[str, Any]:
         cpu1 = upd["updates_per_s_cpu_median"]["1thread"]
         out["devices"] = upd["setup"]["devices"]
         out["updates_per_s_cpu_1thread"] = cpu1
-        out["dsrl_vs_sb3_sac_same_width_cpu"] = {
-            k: v for k, v in upd["ratio_vs_sb3_sac_same_phase"]["1thread"]["cpu"].items()}
+        out["learners_vs_sb3_sac_same_width_cpu"] = upd["ratio_vs_sb3_sac_same_phase"]["1thread"]["cpu"]
         out["dppo_env_samples_per_s_of_update_cpu"] = upd.get("dppo_env_samples_per_s_of_update_cpu")
         out["speedups"] = upd["speedups"]
         if "cuda" in upd["updates_per_s_wall_median"]:
             out["updates_per_s_wall_cuda"] = upd["updates_per_s_wall_median"]["cuda"]
+    before = _load("before_after.json")
+    if before is not None:
+        out["before_after"] = {"rev": before["setup"]["rev"]} | {
+            k: {"speedup_vs_rev": v["speedup_vs_rev"], "update_speed_vs_sb3_sac": v["update_speed_vs_sb3_sac"]}
+            for k, v in before.items() if k.startswith("slots_")}
     diff = _load("diffusion.json")
     if diff is not None:
         out["ddim5"] = {k: diff[k] for k in diff if k != "setup" and not isinstance(diff[k], dict)}

@@ -109,6 +109,32 @@ def test_adapt_device_flag_parses_any_spelling_and_refuses_a_typo() -> None:
             AdaptSettings(task="Corridor5KeepRight", device="cuda")
 
 
+@pytest.mark.parametrize("command,required", [
+    ("pretrain", ["--algo", "sac", "--steps", "10", "--out", "x"]),
+    ("distill", ["--data", "d", "--steps", "10", "--out", "x"]),
+    ("build-base", ["--algo", "qsm", "--out", "x"]),
+])
+def test_every_training_command_takes_a_device(command: str, required: list[str]) -> None:
+    from socnav_mj.cli import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args([command, *required]).device == "cpu"
+    assert parser.parse_args([command, *required, "--device", "AUTO"]).device == "auto"
+    with pytest.raises(SystemExit):
+        parser.parse_args([command, *required, "--device", "gpu0"])
+
+
+def test_pretrain_records_the_device_outside_its_identity() -> None:
+    from socnav_mj.pipeline.pretrain import RunSpec, identity, make_config, run_record
+
+    spec = RunSpec(algo="sac", steps=10, device="auto")
+    record = run_record(spec, make_config("sac", {}), None)
+    assert record["device"] == "auto" and "device" not in identity(record)
+    if not CUDA:
+        with pytest.raises(DeviceError):
+            RunSpec(algo="sac", steps=10, device="cuda")
+
+
 def test_generators_stay_on_the_cpu_and_draw_the_cpu_streams() -> None:
     gen = torch.Generator().manual_seed(3)
     want = torch.randn(4, 2, generator=torch.Generator().manual_seed(3))

@@ -66,7 +66,9 @@ Lean: every base call of a gradient step is ONE batched encode of [s'; s] and ON
 [a' rows; K distillation rows] (`decode_all`: the decodes do not depend on the critics, so they can
 all run before the Q^A step); the Q^A encoder features after its step are computed once and reused by
 every distillation step; the actor reuses Q^w's encoder features computed once without gradients;
-Adam uses the fused CPU kernel.
+Adam uses the fused CPU kernel. With `cache_base_features` the encode of [s'; s] is read from the
+replay instead (the base is frozen; last-bit rounding differences, so opt-in: docs/performance.md).
+Device: every network on `device`, the generator on the CPU (socnav_mj.algos.runtime).
 """
 
 from __future__ import annotations

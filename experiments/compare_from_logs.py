@@ -28,13 +28,18 @@ from socnav_mj.tasknames import canonical_task
 LOG_NAMES = {"episodes.csv": "seed_{s}_episodes.csv", "base_episodes.csv": "seed_{s}_base_episodes.csv"}
 
 
-def parse_source(text: str) -> tuple[str, str, str]:
-    """`method/task=prefix` -> (method, canonical task, prefix)."""
+def parse_source(text: str, seeds: list[int]) -> tuple[str, str, str, list[int]]:
+    """`method/task[:s1,s2]=prefix` -> (method, canonical task, prefix, seeds; default `seeds`)."""
     key, sep, prefix = text.partition("=")
+    key, colon, own = key.partition(":")
     method, slash, task = key.partition("/")
-    if not (sep and slash and method and task and prefix):
-        raise SystemExit(f"--source {text!r}: expected METHOD/TASK=PATH_PREFIX")
-    return method, canonical_task(task), prefix
+    if not (sep and slash and method and task and prefix) or (colon and not own):
+        raise SystemExit(f"--source {text!r}: expected METHOD/TASK[:SEEDS]=PATH_PREFIX")
+    try:
+        picked = [int(x) for x in own.split(",")] if colon else list(seeds)
+    except ValueError:
+        raise SystemExit(f"--source {text!r}: seeds must be integers, e.g. :0,1") from None
+    return method, canonical_task(task), prefix, picked
 
 
 def copy_head(src: Path, dst: Path, rows: int) -> int:
@@ -66,26 +71,29 @@ def main(argv: list[str] | None = None) -> int:
     from socnav_mj.eval.protocol import analyse_run
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--source", action="append", required=True, metavar="METHOD/TASK=PREFIX")
+    p.add_argument("--source", action="append", required=True, metavar="METHOD/TASK[:SEEDS]=PREFIX",
+                   help="a run's logs; SEEDS (e.g. :0,1) when it has other seeds than --seeds")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--episodes", type=int, required=True)
     p.add_argument("--window", type=int, default=100)
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
-    sources = [parse_source(s) for s in args.source]
-    methods = list(dict.fromkeys(m for m, _, _ in sources))
-    tasks = list(dict.fromkeys(t for _, t, _ in sources))
+    sources = [parse_source(s, args.seeds) for s in args.source]
+    methods = list(dict.fromkeys(m for m, _, _, _ in sources))
+    tasks = list(dict.fromkeys(t for _, t, _, _ in sources))
     analyses: dict[str, dict[str, dict]] = {m: {} for m in methods}
     tmp = Path(tempfile.mkdtemp(prefix="compare_logs_"))
     try:
-        for method, task, prefix in sources:
+        for method, task, prefix, seeds in sources:
             run_dir = tmp / method / task
-            for s in args.seeds:
+            for s in seeds:
                 seed_folder(prefix, s, task, args.episodes, run_dir)
-            r = analyse_run(run_dir, window=args.window, task=task, seeds=args.seeds)
+            r = analyse_run(run_dir, window=args.window, task=task, seeds=seeds)
             r["run_dir"] = prefix  # where the logs are, not the scratch copy
             analyses[method][task] = r
-        result = write_comparison(Path(args.out), analyses, [], methods, tasks, args.seeds,
+        all_seeds = sorted({s for *_, seeds in sources for s in seeds})
+        notes = [f"{m}/{t}: seeds {seeds} only" for m, t, _, seeds in sources if seeds != all_seeds]
+        result = write_comparison(Path(args.out), analyses, notes, methods, tasks, all_seeds,
                                   args.window, args.episodes)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

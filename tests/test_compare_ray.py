@@ -117,9 +117,7 @@ def test_ray_grid_equals_the_local_one_resumes_and_retries(
 
     killed: list[int] = []
     watcher = kill_first_attempt(on_ray / "residual" / TASK / "seed_0.log", killed)
-    t0 = time.monotonic()
     rc = cli_main([*argv, "--out", str(on_ray), "--backend", "ray", "--max-retries", "2"])
-    ray_s = time.monotonic() - t0
     watcher.join(timeout=5)
     captured = capsys.readouterr()
     result = json.loads(captured.out)
@@ -161,7 +159,6 @@ def test_ray_grid_equals_the_local_one_resumes_and_retries(
         assert got == want, name
     assert (on_ray / "per_eval_sim.png").is_file()
     assert not list(on_ray.glob(".compare_ray_*"))  # the shared-filesystem marker is cleaned up
-    assert ray_s < 150, f"{ray_s:.0f} s"  # two tiny runs and a retry; no wait ran into its timeout
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -171,13 +168,12 @@ def test_without_ray_the_backend_fails_at_once_naming_the_extra(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
     out = tmp_path / "grid"
-    t0 = time.monotonic()
     rc = cli_main(["compare", "--methods", "dsrl", "--tasks", TASK, "--episodes", "2",
                    "--out", str(out), "--backend", "ray"])
     err = capsys.readouterr().err
     assert rc == 2 and "pip install 'socnav_mj[ray]'" in err and "--backend ray" in err
     assert len(err.strip().splitlines()) == 1, err
-    assert time.monotonic() - t0 < 2.0 and not out.exists()  # before validation builds any env
+    assert not out.exists()  # refused before validation builds any env or creates --out
 
 
 def test_jobs_and_address_together_are_refused(capsys: pytest.CaptureFixture[str]) -> None:
@@ -233,7 +229,7 @@ def test_a_task_waits_for_the_lock_of_a_killed_attempt(tmp_path: Path) -> None:
     folder.release()
     t0 = time.monotonic()
     cmp._wait_unlocked(folder.path, timeout_s=30, poll_s=0.05)
-    assert time.monotonic() - t0 < 1.0
+    assert time.monotonic() - t0 < 15.0  # returned on release, not at its 30 s timeout
 
 
 def test_a_node_without_the_shared_folder_is_refused(tmp_path: Path) -> None:

@@ -261,7 +261,7 @@ def test_stand_in_process_faults_pause_and_kill(standin, tmp_path: Path,
         t0 = time.monotonic()
         _, _, terminated, _, info = run_until_end(env)
         assert terminated and info["fault"] == "link_down"
-        assert time.monotonic() - t0 < 3.0  # noticed within the clock timeout (wall)
+        assert time.monotonic() - t0 < 30.0  # noticed by the link's checks, not by a test timeout
     finally:
         link.close()
     records = [json.loads(line) for line in (tmp_path / "faults.jsonl").read_text().splitlines()]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import signal
@@ -14,18 +13,18 @@ from pathlib import Path
 
 import pytest
 import torch
+from run_checks import agent_tensors, rows
 
 from socnav_mj.diffusion import DiffusionConfig, DiffusionPolicy
 from socnav_mj.eval.suites import TEST_SEEDS, VAL_SEEDS
 from socnav_mj.nets import GraphEncoder
 from socnav_mj.pipeline import adapt as adapt_mod
 from socnav_mj.pipeline.adapt import AdaptSettings, adapt_seed, register, train_seed
-from socnav_mj.pipeline.common import ConfigMismatchError, RunDirError, load_checkpoint
+from socnav_mj.pipeline.common import ConfigMismatchError, RunDirError
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {"learning_starts": 30, "batch_size": 16, "hidden": [16, 16], "embed_dim": 8}
 # columns that depend on wall-clock time are excluded from the bit-identity comparison
-TIMING = {"env_s", "act_s", "update_s", "wall_s"}
 
 
 def tiny_base(path: Path | None = None) -> DiffusionPolicy:
@@ -40,30 +39,6 @@ def tiny_base(path: Path | None = None) -> DiffusionPolicy:
 def settings(episodes: int = 6, **kw: object) -> AdaptSettings:
     return AdaptSettings(task="Corridor5KeepRight", robot="holonomic", episodes=episodes,
                          overrides=dict(TINY), checkpoint_every=2, traj_window=2, **kw)
-
-
-def agent_tensors(run_dir: Path) -> dict[str, torch.Tensor]:
-    """Every tensor of the final checkpoint's agent, optimiser and replay states, flattened by path."""
-    state = load_checkpoint(run_dir / "checkpoint.pt", adapt_mod.CHECKPOINT_FORMAT)
-    out: dict[str, torch.Tensor] = {}
-
-    def walk(prefix: str, obj: object) -> None:
-        if isinstance(obj, torch.Tensor):
-            out[prefix] = obj
-        elif isinstance(obj, dict):
-            for k, v in obj.items():
-                walk(f"{prefix}/{k}", v)
-        elif isinstance(obj, (list, tuple)):
-            for i, v in enumerate(obj):
-                walk(f"{prefix}/{i}", v)
-
-    walk("", {k: state[k] for k in ("agent", "replay")})
-    return out
-
-
-def rows(path: Path) -> list[dict[str, str]]:
-    with open(path, newline="") as f:
-        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(f)]
 
 
 def assert_same_run(a: Path, b: Path) -> None:

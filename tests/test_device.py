@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from run_checks import agent_tensors, rows
 
 from socnav_mj.algos.dsrl import BASE_COND, NEXT_BASE_COND, DSRLAgent, DSRLConfig
 from socnav_mj.algos.replay import ReplayBuffer
@@ -28,14 +29,12 @@ from socnav_mj.nets import GraphEncoder
 from socnav_mj.nets.noise import rand, randint, randn, randperm
 from socnav_mj.pipeline import adapt as adapt_mod
 from socnav_mj.pipeline.adapt import AdaptSettings, adapt_seed, load_agent
-from socnav_mj.pipeline.common import load_checkpoint
 
 torch.set_num_threads(1)
 N = 5
 CUDA = torch.cuda.is_available()
 needs_cuda = pytest.mark.skipif(not CUDA, reason="needs a CUDA GPU (run benchmarks/gpu_check.sh there)")
 TINY = {"learning_starts": 30, "batch_size": 16, "hidden": [16, 16], "embed_dim": 8}
-TIMING = {"env_s", "act_s", "update_s", "wall_s"}
 
 
 def tiny_base(seed: int = 0) -> DiffusionPolicy:
@@ -54,27 +53,6 @@ def settings(episodes: int = 3, **kw: object) -> AdaptSettings:
     return AdaptSettings(task="Corridor5KeepRight", robot="holonomic", episodes=episodes,
                          overrides=dict(TINY), checkpoint_every=1, traj_window=0, **kw)
 
-
-def agent_state(run_dir: Path) -> dict[str, torch.Tensor]:
-    state = load_checkpoint(run_dir / "checkpoint.pt", adapt_mod.CHECKPOINT_FORMAT)
-    out: dict[str, torch.Tensor] = {}
-
-    def walk(prefix: str, obj: object) -> None:
-        if isinstance(obj, torch.Tensor):
-            out[prefix] = obj
-        elif isinstance(obj, dict):
-            for k, v in obj.items():
-                walk(f"{prefix}/{k}", v)
-
-    walk("", {k: state[k] for k in ("agent", "replay")})
-    return out
-
-
-def rows(path: Path) -> list[dict[str, str]]:
-    import csv
-
-    with open(path, newline="") as f:
-        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(f)]
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -256,7 +234,7 @@ def test_adapt_with_the_cache_resumes_bit_identically(tmp_path: Path) -> None:
     with pytest.raises(adapt_mod._SimulatedCrash):
         adapt_seed(s, 0, d, progress=False, base=tiny_base(), crash_after=2)
     adapt_seed(s, 0, d, resume=True, progress=False, base=tiny_base())
-    a, b = agent_state(ref), agent_state(d)
+    a, b = agent_tensors(ref), agent_tensors(d)
     assert a.keys() == b.keys() and "/replay/extra.base_cond" in a
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert rows(ref / "episodes.csv") == rows(d / "episodes.csv")

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from run_checks import TIMING, agent_tensors, rows
 
 from socnav_mj.algos.dppo import DPPOAgent, DPPOConfig, Rollouts, clip_schedule, gae
 from socnav_mj.algos.dsrl import BaseChangedError, DSRLAgent, DSRLConfig
@@ -25,7 +26,6 @@ torch.set_num_threads(1)
 N = 5
 TINY = {"hidden": [16, 16], "embed_dim": 8, "episodes_per_update": 3, "minibatch_size": 64,
         "update_epochs": 2}
-TIMING = {"env_s", "act_s", "update_s", "wall_s"}
 
 
 def tiny_base(seed: int = 0) -> DiffusionPolicy:
@@ -152,31 +152,6 @@ def settings(episodes: int = 6) -> AdaptSettings:
                          overrides=dict(TINY), checkpoint_every=2, traj_window=2)
 
 
-def tensors(run_dir: Path) -> dict[str, torch.Tensor]:
-    state = load_checkpoint(run_dir / "checkpoint.pt", adapt_mod.CHECKPOINT_FORMAT)
-    out: dict[str, torch.Tensor] = {}
-
-    def walk(prefix: str, obj: object) -> None:
-        if isinstance(obj, torch.Tensor):
-            out[prefix] = obj
-        elif isinstance(obj, dict):
-            for k, v in obj.items():
-                walk(f"{prefix}/{k}", v)
-        elif isinstance(obj, (list, tuple)):
-            for i, v in enumerate(obj):
-                walk(f"{prefix}/{i}", v)
-
-    walk("", {k: state[k] for k in ("agent", "replay")})
-    return out
-
-
-def rows(path: Path) -> list[dict[str, str]]:
-    import csv
-
-    with open(path, newline="") as f:
-        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(f)]
-
-
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, DiffusionPolicy, dict]:
     """One uninterrupted tiny DPPO run: 6 episodes, PPO updates after episodes 3 and 6."""
@@ -227,7 +202,7 @@ def test_crash_between_updates_resumes_bit_identically(reference, tmp_path: Path
     assert ckpt["episode"] == 4 and int(ckpt["replay"]["episodes"]) == 1  # mid-rollout checkpoint
     assert int(ckpt["replay"]["size"]) > 0
     adapt_seed(settings(), 0, d, resume=True, progress=False, base=tiny_base())
-    ta, tb = tensors(ref), tensors(d)
+    ta, tb = agent_tensors(ref), agent_tensors(d)
     assert ta.keys() == tb.keys()
     for k in ta:
         assert torch.equal(ta[k], tb[k]), f"{k} differs after resume"

@@ -20,6 +20,7 @@ from typing import Any
 
 import pytest
 import torch
+from run_checks import TIMING
 
 from socnav_mj.cli import main as cli_main
 from socnav_mj.diffusion import DiffusionConfig, DiffusionPolicy
@@ -37,7 +38,6 @@ TASK = canonical_task("Corridor5KeepRight")  # the recorded, versioned name the 
 TINY = {"learning_starts": 20, "batch_size": 16, "hidden": [16, 16], "embed_dim": 8}
 METHODS = ("dsrl", "residual")
 SETS = [x for m in METHODS for k, v in TINY.items() for x in ("--set", f"{m}.{k}={v}".replace(" ", ""))]
-TIMING = {"env_s", "act_s", "update_s", "wall_s"}  # the only columns that differ between two runs
 
 
 def tiny_base(path: Path) -> None:

@@ -3,7 +3,6 @@ interrupted (faults, SIGTERM) and resumed give the logs and parameters of an uni
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import signal
@@ -15,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from run_checks import rows
 
 from socnav_mj.cli import build_parser
 from socnav_mj.cli import main as cli_main
@@ -29,7 +29,6 @@ from socnav_mj.pipeline.common import ConfigMismatchError, load_checkpoint
 ROOT = Path(__file__).resolve().parents[1]
 EPISODES = 3
 TINY = ["learning_starts=10", "batch_size=8", "hidden=[16,16]", "embed_dim=8"]
-TIMING = {"env_s", "act_s", "update_s", "wall_s"}  # wall-clock columns differ run to run
 
 
 @pytest.fixture(scope="module")
@@ -54,11 +53,6 @@ def argv(files: dict[str, Path], out: Path, method: str, *extra: str) -> list[st
 def run(files: dict[str, Path], out: Path, method: str, *extra: str) -> dict:
     return hitl_cli.run_adapt(build_parser().parse_args(argv(files, out, method, *extra)),
                               progress=False)
-
-
-def rows(path: Path) -> list[dict[str, str]]:
-    with open(path, newline="") as f:
-        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(f)]
 
 
 def assert_same_run(a: Path, b: Path) -> None:

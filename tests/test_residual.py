@@ -4,12 +4,12 @@ loop, leave the base bit-identical, and Policy Decorator's bound and progressive
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from run_checks import rows
 
 from socnav_mj.algos.dsrl import DSRLConfig
 from socnav_mj.algos.policy_decorator import (
@@ -30,7 +30,6 @@ N = 5
 torch.set_num_threads(1)
 AGENTS = {"residual": (ResidualAgent, ResidualConfig),
           "policy_decorator": (PolicyDecoratorAgent, PolicyDecoratorConfig)}
-TIMING = {"env_s", "act_s", "update_s", "wall_s"}
 
 
 def tiny_base(seed: int = 0, low: tuple[float, float] | None = None,
@@ -137,11 +136,6 @@ def state_tensors(run_dir: Path) -> dict[str, object]:
 
     walk("", {k: state[k] for k in ("agent", "replay", "loop")})
     return out
-
-
-def rows(path: Path) -> list[dict[str, str]]:
-    with open(path, newline="") as f:
-        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(f)]
 
 
 @pytest.mark.parametrize("method", sorted(AGENTS))

@@ -7,7 +7,6 @@ Tiny runs (a toy base, a few episodes or steps) keep the file to about a minute.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import fcntl
 import os
@@ -20,6 +19,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from run_checks import rows
 
 from socnav_mj.cli import main
 from socnav_mj.diffusion import DiffusionConfig, DiffusionPolicy
@@ -36,7 +36,6 @@ from socnav_mj.pipeline.common import (
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {"learning_starts": 30, "batch_size": 16, "hidden": [16, 16], "embed_dim": 8}
 TINY_SAC = ["learning_starts=50", "batch_size=16", "embed_dim=8", "hidden=[16,16]"]
-TIMING = {"env_s", "act_s", "update_s", "wall_s"}
 ENV = dict(os.environ, OMP_NUM_THREADS="1")
 
 
@@ -82,11 +81,6 @@ def tensors(tree: object, prefix: str = "") -> dict[str, torch.Tensor]:
     if isinstance(tree, list | tuple):
         return {k: v for i, sub in enumerate(tree) for k, v in tensors(sub, f"{prefix}/{i}").items()}
     return {}
-
-
-def rows(path: Path) -> list[dict[str, str]]:
-    with open(path, newline="") as f:
-        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(f)]
 
 
 @pytest.fixture(scope="module")

@@ -26,11 +26,11 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
+from run_checks import TIMING
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "data" / "update_golden.json"
 N = 5
-TIMING = {"env_s", "act_s", "update_s", "wall_s"}
 #: replay columns every version of the buffer stores (a later version may add cached ones)
 REPLAY_KEYS = ("obs.", "next_obs.", "action", "reward", "terminated", "extra.base_action")
 

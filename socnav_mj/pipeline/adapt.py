@@ -2,7 +2,7 @@
 
     socnav-mj adapt --task Corridor5KeepRight --method dsrl --base assets/policies/base_qsm_multiseed.pt \\
         --robot mecanum --episodes 5000 --seeds 0 1 2 --out runs/dsrl_kr [--resume] \\
-        [--update-schedule step|episode] [--set key=value ...] [--json]
+        [--update-schedule step|episode] [--set key=value ...] [--batch-seeds] [--json]
 
 Why it looks like this:
 - The paper's learning curves are the *training* episodes themselves (online learning: there is no
@@ -41,12 +41,16 @@ Why it looks like this:
   reference, CSV columns and checkpoints. Its config is baselines/<method>.toml, then
   `--preset NAME`, then `--set key=value`; the resolved config is recorded and compared on resume
   (not the spelling of the flags).
+- `--batch-seeds` trains the seeds in one process, their gradient steps stacked into one batched step
+  (socnav_mj.algos.seed_stack; DSRL): each seed keeps its agent, replay, RNGs, episode seeds, logs
+  and checkpoint; its numbers equal a single run's up to last-bit rounding (docs/performance.md).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import io
 import json
 import math
@@ -187,6 +191,7 @@ class AdaptSettings:
     threads: int = 1
     device: str = "cpu"  # cpu | cuda | cuda:N | auto; recorded, not part of the identity
     cache_base_features: bool = False  # replay stores the base's encodings (opt-in, see module doc)
+    batch_seeds: bool = False  # one process, stacked gradient steps; recorded, not part of the identity
 
     def __post_init__(self) -> None:
         from socnav_mj.algos.runtime import resolve_device
@@ -223,7 +228,7 @@ class AdaptSettings:
         flags are left out: the resolved config they give is compared instead (method_config)."""
         d = dataclasses.asdict(self)
         for k in ("episodes", "checkpoint_minutes", "checkpoint_every", "traj_window", "device",
-                  *RESOLVED_IN_METHOD_CONFIG):
+                  "batch_seeds", *RESOLVED_IN_METHOD_CONFIG):
             d.pop(k)
         for k, default in OPT_IN_NUMERICS.items():  # in the identity only when they change numbers,
             if d[k] == default:  # so runs recorded before these options existed still resume
@@ -266,8 +271,10 @@ class _SimulatedCrash(RuntimeError):
 class _Loop:
     """State of one run seed: agent, replay, counters, timers; steps the env through `_Recorder`."""
 
-    def __init__(self, agent: Adapter, replay: ReplayBuffer, seed: int) -> None:
+    def __init__(self, agent: Adapter, replay: ReplayBuffer, seed: int,
+                 update: Callable[[Batch], dict[str, float]] | None = None) -> None:
         self.agent, self.replay = agent, replay
+        self.update = agent.update if update is None else update  # a batched run's: its seed group's
         self.cfg = agent.cfg
         self.np_rng = np.random.default_rng(seed)  # replay sampling
         self.total_steps = 0
@@ -313,7 +320,7 @@ class _Loop:
         t0 = time.perf_counter()
         while self.update_credit >= 1.0 - 1e-9:
             batch = self.replay.sample(self.cfg.batch_size, self.np_rng)
-            self.episode_diag.append(self.agent.update(batch))
+            self.episode_diag.append(self.update(batch))
             self.updates += 1
             self.update_credit -= 1.0
         self.timers["update_s"] += time.perf_counter() - t0
@@ -438,6 +445,7 @@ def adapt_seed(
     crash_after: int | None = None,
     stop: StopSignals | None = None,
     env_factory: Callable[[AdaptSettings], gymnasium.Env] | None = None,
+    update_fn: Callable[[Adapter, Batch], dict[str, float]] | None = None,
 ) -> dict[str, Any]:
     """Train one run seed into `run_dir` (creating or resuming it); returns a small summary.
 
@@ -447,6 +455,8 @@ def adapt_seed(
     and the run returns early with `stopped_by_signal` set.
     `env_factory(settings)` builds the training env and the paired base env (default: the simulated
     task; `socnav_mj.hitl` passes envs that drive a base over a link).
+    `update_fn(agent, batch)`: the gradient step instead of `agent.update(batch)` (a batched run's
+    seed group, socnav_mj.algos.seed_stack).
     """
     from socnav_mj.algos.runtime import device_name, tune_allocator
 
@@ -466,7 +476,7 @@ def adapt_seed(
     else:
         replay = ReplayBuffer(cfg.buffer_size, n_slots, action_dim=int(env.action_space.shape[0]),
                               extra_dims=getattr(agent, "replay_extras", None))
-        loop = _Loop(agent, replay, seed)
+        loop = _Loop(agent, replay, seed, None if update_fn is None else lambda b: update_fn(agent, b))
     ckpt_path = run_dir / "checkpoint.pt"
     config = {
         "settings": dataclasses.asdict(settings),
@@ -685,13 +695,18 @@ def adapt(
     With `resume`, seeds that hold a checkpoint continue and seeds not started yet start (a
     multi-seed run killed during seed 0 resumes), but at least one seed must hold a checkpoint.
     SIGTERM/SIGINT stop after the current episode: the result then has `stopped_by_signal` and no
-    analysis.
+    analysis. With `settings.batch_seeds` the seeds train together in this process, one thread each
+    taking turns, their gradient steps stacked (socnav_mj.algos.seed_stack.SeedGroup).
     """
     from socnav_mj.eval.protocol import analyse_run
 
     out = Path(out)
     settings.method_config()  # unknown method, bad --preset / --set: fail now
     settings.agent_options()  # a feature cache for a method without a replay: fail now
+    if settings.batch_seeds:
+        from socnav_mj.algos.seed_stack import stackable
+
+        stackable(settings.method, settings.method_config())  # a method without a stacked step: now
     if env_factory is None:
         _make_env(settings).close()  # bad task/robot/dynamics: fail before --out is created
     if base is None:
@@ -702,12 +717,22 @@ def adapt(
         raise RunDirError(f"cannot --resume {out}: no seed_<s>/checkpoint.pt to resume from "
                           f"(seeds {list(seeds)}); start without --resume into an empty --out")
     with StopSignals() as stop:
-        for s, sf in seed_folders.items():
-            runs.append(adapt_seed(settings, s, sf.path, resume=resume and bool(sf.existing_data()),
-                                   progress=progress, base=base, stop=stop,
-                                   env_factory=env_factory))
-            if stop.stop:
-                break
+        def run_seed(s: int, sf: RunFolder, update_fn: Callable[..., Any] | None = None) -> dict[str, Any]:
+            return adapt_seed(settings, s, sf.path, resume=resume and bool(sf.existing_data()),
+                              progress=progress, base=base, stop=stop, env_factory=env_factory,
+                              update_fn=update_fn)
+
+        if settings.batch_seeds:
+            from socnav_mj.algos.seed_stack import SeedGroup, StackedUpdate
+
+            done = SeedGroup(StackedUpdate()).run(
+                {s: functools.partial(run_seed, s, sf) for s, sf in seed_folders.items()})
+            runs = [done[s] for s in seed_folders]
+        else:
+            for s, sf in seed_folders.items():
+                runs.append(run_seed(s, sf))
+                if stop.stop:
+                    break
     result: dict[str, Any] = {"task": settings.task, "method": settings.method, "out": str(out),
                               "runs": runs}
     if stop.stop:
@@ -728,6 +753,7 @@ def cmd_adapt(args: argparse.Namespace) -> int:
         traj_window=args.traj_window, checkpoint_minutes=args.checkpoint_minutes,
         checkpoint_every=args.checkpoint_every_episodes, threads=args.threads,
         device=args.device, cache_base_features=args.cache_base_features,
+        batch_seeds=args.batch_seeds,
     )
     result = adapt(settings, args.seeds, args.out, resume=args.resume,
                    progress=not args.no_progress, window=args.window)
@@ -763,6 +789,7 @@ def _adapt_command(args: argparse.Namespace) -> list[str]:
             "--checkpoint-every-episodes", str(args.checkpoint_every_episodes),
             "--threads", str(args.threads), "--device", args.device]
     cmd += ["--cache-base-features"] * args.cache_base_features
+    cmd += ["--batch-seeds"] * args.batch_seeds
     cmd += ["--no-base-reference"] * args.no_base_reference + ["--json"] * args.json
     return cmd + ["--no-progress"] * args.no_progress
 
@@ -809,6 +836,10 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "re-encoding them every gradient step (DSRL, residual RL, Policy Decorator: "
                         "1.1-1.3x faster DSRL updates on Circle15, last-bit rounding differences; "
                         "docs/performance.md)")
+    p.add_argument("--batch-seeds", action="store_true",
+                   help="train the --seeds together in one process, their gradient steps stacked into "
+                        "one batched step (DSRL; each seed keeps its own RNGs, replay, logs and "
+                        "checkpoint; equal to separate runs up to last-bit rounding, docs/performance.md)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_adapt)

@@ -184,6 +184,18 @@ def _seed_vmap(fn: Callable[..., Any]) -> Callable[..., Any]:
 _mse = _seed_vmap(F.mse_loss)  # F.mse_loss per seed: (S, B), (S, B) -> (S,)
 
 
+def _over_seeds(fn: Callable[..., Tensor], *args: Any) -> Tensor:
+    """The frozen base's `fn` on every seed's rows (args stacked on dim 0, tensors or obs dicts):
+    one call over all S x rows on an accelerator (it fills it), one call per seed on the CPU, where
+    the S-fold activations outgrow the cache (measured: the element-wise ops of one 3 x 768-row DDIM
+    decode cost 1.4-3x those of three 768-row ones)."""
+    n = tree_flatten(args)[0][0].shape[0]
+    if tree_flatten(args)[0][0].device.type == "cpu":
+        return torch.stack([fn(*tree_map(lambda t, i=i: t[i], args)) for i in range(n)])
+    out = fn(*tree_map(lambda t: t.flatten(0, 1), args))
+    return out.view(n, -1, *out.shape[1:])
+
+
 def _stack_obs(obs: Sequence[dict[str, Tensor]], device: torch.device) -> dict[str, Tensor]:
     return {k: torch.stack([o[k] for o in obs]).to(device, non_blocking=True) for k in obs[0]}
 
@@ -247,11 +259,11 @@ class StackedDSRL:
             if BASE_COND in extras:
                 cond = torch.cat([extras[NEXT_BASE_COND], extras[BASE_COND]], dim=1)  # (S, 2B, C)
             else:
-                both = {key: torch.cat([s2[key], s[key]], dim=1).flatten(0, 1) for key in s}
-                cond = base.encode(both).view(s_n, 2 * b, -1)  # (S, 2B, C)
+                both = {key: torch.cat([s2[key], s[key]], dim=1) for key in s}
+                cond = _over_seeds(base.encode, both)  # (S, 2B, C)
             rows = torch.cat([cond[:, :b], cond[:, b:].repeat(1, k, 1)], dim=1)  # (S, (1+K)B, C)
             noise = torch.cat([w_next, w.reshape(s_n, k * b, -1)], dim=1)
-            act = base.decode(rows.flatten(0, 1), noise.flatten(0, 1)).view(s_n, (1 + k) * b, -1)
+            act = _over_seeds(base.decode, rows, noise)  # (S, (1+K)B, A)
             a_next, a_dist = act[:, :b], act[:, b:].view(s_n, k, b, -1)
 
             # y = r + gamma (1 - d) (min_i Qbar^A_i(s', a') - alpha log pi^w(w'|s'))

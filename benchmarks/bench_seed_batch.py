@@ -1,13 +1,14 @@
-"""Seed-batched DSRL gradient steps (socnav_mj.algos.seed_stack) against the same seeds stepped one by one.
+"""Seed-batched gradient steps (socnav_mj.algos.seed_stack) against the same seeds stepped one by one.
 
-For S = 3 and S = 5 seeds of DSRL (shipped base architecture, Algorithm 1, batch 256, each seed on its
-own replay and sampling RNG): S sequential `DSRLAgent.update` calls against one `StackedDSRL.update`
-of the S agents, in the same process, interleaved over the repeats so the shared machine's load hits
-both alike. Reported: seed-updates per second (S per stacked step) in process CPU time and wall time,
+For S = 3 and S = 5 seeds of DSRL (Algorithm 1) and of residual RL (whose step Policy Decorator shares),
+each with its baselines/*.toml config on the shipped base architecture, batch 256, each seed on its own
+replay and sampling RNG: S sequential `agent.update` calls against one stacked step of the S agents,
+in the same process, interleaved over the repeats so the shared machine's load hits both alike. Reported: seed-updates per second (S per stacked step) in process CPU time and wall time,
 medians, and the ratio batched / sequential. With CUDA present (or `--device cuda`) the same on the GPU
 (synchronised after each timed block). Writes benchmarks/results/seed_batch.json.
 
     python benchmarks/bench_seed_batch.py [--repeats 6] [--steps 4] [--task corridor5] [--device auto]
+        [--methods dsrl residual] [--seeds 3 5]
 """
 
 from __future__ import annotations
@@ -32,28 +33,29 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_updates import BATCH, TASK_SLOTS, filled_replay, shipped_base  # noqa: E402
 
-from socnav_mj.algos.dsrl import DSRLAgent, DSRLConfig  # noqa: E402
+from socnav_mj.algos.registry import get_method  # noqa: E402
 from socnav_mj.algos.runtime import device_name, resolve_device, tune_allocator  # noqa: E402
-from socnav_mj.algos.seed_stack import StackedDSRL  # noqa: E402
+from socnav_mj.algos.seed_stack import StackedUpdate  # noqa: E402
 
 
-def cases(base: Any, n_seeds: int, slots: int, device: torch.device
+def cases(base: Any, method: str, n_seeds: int, slots: int, device: torch.device
           ) -> dict[str, Callable[[int], None]]:
     """'sequential' and 'batched' runs of `k` gradient steps of every one of `n_seeds` seeds."""
-    cfg = DSRLConfig.from_toml()
+    m = get_method(method, "adaptation")
+    cfg = m.make_config()
     runs: dict[str, Callable[[int], None]] = {}
     for mode in ("sequential", "batched"):
-        agents = [DSRLAgent(base, cfg, seed=s, device=device) for s in range(n_seeds)]
-        replays = [filled_replay(np.random.default_rng(10 + s), slots) for s in range(n_seeds)]
+        agents = [m.make_agent(cfg, s, base=base, device=device) for s in range(n_seeds)]
+        replays = [filled_replay(np.random.default_rng(10 + s), slots, agents[0]) for s in range(n_seeds)]
         rngs = [np.random.default_rng(s) for s in range(n_seeds)]
-        stack = StackedDSRL(agents[0])
+        stack = StackedUpdate()
         sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
 
         def run(k: int, agents=agents, replays=replays, rngs=rngs, stack=stack, mode=mode, sync=sync) -> None:
             for _ in range(k):
                 batches = [rb.sample(BATCH, g) for rb, g in zip(replays, rngs, strict=True)]
                 if mode == "batched":
-                    stack.update(agents, batches)
+                    stack(agents, batches)
                 else:
                     for agent, batch in zip(agents, batches, strict=True):
                         agent.update(batch)
@@ -68,6 +70,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=4, help="gradient steps (of every seed) per timed block")
     ap.add_argument("--task", choices=sorted(TASK_SLOTS), default="corridor5")
     ap.add_argument("--seeds", type=int, nargs="+", default=[3, 5])
+    ap.add_argument("--methods", nargs="+", default=["dsrl", "residual"])
     ap.add_argument("--device", default="auto")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "seed_batch.json")
     args = ap.parse_args()
@@ -79,27 +82,29 @@ def main() -> None:
     if gpu.type == "cuda":
         devices.append(gpu)
     slots = TASK_SLOTS[args.task]
-    table = {(dev.type, s): cases(base, s, slots, dev) for dev in devices for s in args.seeds}
+    table = {(dev.type, m, s): cases(base, m, s, slots, dev)
+             for dev in devices for m in args.methods for s in args.seeds}
     for runs in table.values():  # warm-up: allocator, vmap tracing, CUDA context
         for fn in runs.values():
             fn(1)
-    cpu: dict[tuple[str, int, str], list[float]] = {}
-    wall: dict[tuple[str, int, str], list[float]] = {}
+    cpu: dict[tuple[str, str, int, str], list[float]] = {}
+    wall: dict[tuple[str, str, int, str], list[float]] = {}
     for _ in range(args.repeats):
-        for (dev, s), runs in table.items():
+        for (dev, m, s), runs in table.items():
             for mode, fn in runs.items():
                 t0, c0 = time.perf_counter(), time.process_time()
                 fn(args.steps)
                 n = args.steps * s  # seed-updates
-                wall.setdefault((dev, s, mode), []).append(n / (time.perf_counter() - t0))
-                cpu.setdefault((dev, s, mode), []).append(n / (time.process_time() - c0))
+                wall.setdefault((dev, m, s, mode), []).append(n / (time.perf_counter() - t0))
+                cpu.setdefault((dev, m, s, mode), []).append(n / (time.process_time() - c0))
 
-    def rate(d: dict[tuple[str, int, str], list[float]], dev: str, s: int, mode: str) -> float:
-        return round(statistics.median(d[(dev, s, mode)]), 3)
+    def rate(d: dict[tuple[str, str, int, str], list[float]], *key: Any) -> float:
+        return round(statistics.median(d[key]), 3)
 
     result: dict[str, Any] = {
         "setup": {
-            "method": "dsrl (Algorithm 1, baselines/dsrl.toml)", "batch_size": BATCH, "task": args.task,
+            "methods": {m: f"baselines/{m}.toml" for m in args.methods}, "batch_size": BATCH,
+            "task": args.task,
             "slots": slots, "base": base_note, "seeds": args.seeds, "repeats": args.repeats,
             "steps_per_block": args.steps, "torch": torch.__version__,
             "python": platform.python_version(), "cpu": platform.processor() or platform.machine(),
@@ -112,17 +117,19 @@ def main() -> None:
     }
     for dev in (d.type for d in devices):
         clock = {"cpu": cpu, "wall": wall}
-        rows: dict[str, Any] = {}
-        for s in args.seeds:
-            row: dict[str, Any] = {}
-            for name, d in clock.items():
-                if dev == "cuda" and name == "cpu":
-                    continue  # the host's CPU time says nothing about the GPU's throughput
-                seq, bat = rate(d, dev, s, "sequential"), rate(d, dev, s, "batched")
-                row[name] = {"sequential": seq, "batched": bat, "ratio_batched_vs_sequential":
-                             round(bat / seq, 3)}
-            rows[f"seeds_{s}"] = row
-        result[dev] = rows
+        result[dev] = {}
+        for m in args.methods:
+            rows: dict[str, Any] = {}
+            for s in args.seeds:
+                row: dict[str, Any] = {}
+                for name, d in clock.items():
+                    if dev == "cuda" and name == "cpu":
+                        continue  # the host's CPU time says nothing about the GPU's throughput
+                    seq, bat = rate(d, dev, m, s, "sequential"), rate(d, dev, m, s, "batched")
+                    row[name] = {"sequential": seq, "batched": bat,
+                                 "ratio_batched_vs_sequential": round(bat / seq, 3)}
+                rows[f"seeds_{s}"] = row
+            result[dev][m] = rows
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps({k: v for k, v in result.items() if k != "setup"}, indent=2))

@@ -5,7 +5,7 @@ Order: the environment first (benchmarks/bench_env.py, the env's own benchmark, 
 inline fallback otherwise), then the learners (bench_updates.py: DSRL against SB3 SAC of the same
 width, every method's update throughput, 1 vs 2 threads, the allocator, bf16, the device rows),
 the DDIM-5 latencies (bench_diffusion.py, batch 1 and 256), then every other bench_*.py (among them
-bench_seed_batch.py: seed-batched DSRL steps against the same seeds one by one). Each writes
+bench_seed_batch.py: seed-batched gradient steps against the same seeds one by one). Each writes
 its own JSON to benchmarks/results/; the summary repeats the headline ratios of the learners' JSONs
 next to each other. The machine is shared and noisy: read the ratios, which are measured within one
 run against a reference of that run; absolute numbers vary with the load (each JSON records it).
@@ -90,9 +90,9 @@ def summary() -> dict[str, Any]:
     seeds = _load("seed_batch.json")
     if seeds is not None:  # seed-batched DSRL steps vs the same seeds one by one (cpu: CPU time)
         out["seed_batch_ratio_vs_sequential"] = {
-            dev: {n: {clock: r["ratio_batched_vs_sequential"] for clock, r in row.items()}
-                  for n, row in rows.items()}
-            for dev, rows in seeds.items() if dev != "setup"}
+            dev: {m: {n: {clock: r["ratio_batched_vs_sequential"] for clock, r in row.items()}
+                      for n, row in rows.items()} for m, rows in methods.items()}
+            for dev, methods in seeds.items() if dev != "setup"}
     env = _load("env.json")
     if env is not None:
         out["env"] = {k: v for k, v in env.items() if k not in ("rows",)} | {

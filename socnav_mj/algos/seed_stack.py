@@ -7,14 +7,15 @@ factor is (the kernels of one seed are far too small to fill it); on a 1-thread 
 same FLOPs and only the per-op overhead is shared (docs/performance.md has the measured ratio).
 
 What stays per seed, so that a batched seed is distributed exactly like a separately run seed:
-- the agent itself (`DSRLAgent`): its networks, optimisers, temperature, generator and checkpoint.
+- the agent itself (`DSRLAgent`, `ResidualAgent`, `PolicyDecoratorAgent`): its networks, optimisers,
+  temperature, generator and checkpoint.
   A stacked step stacks the S agents' parameters (`torch.stack`, differentiable), runs the networks
   through `torch.func.vmap(functional_call(...))`, and the backward of the sum of the S losses gives
   every agent's own parameters exactly its own loss's gradient. Each agent's own optimiser then steps
   (Adam is elementwise, gradient clipping is per seed), so acting, `state_dict` and `load_agent` work
   unchanged and a batched seed's checkpoint is a single run's.
-- every random draw: taken from the seed's own generator, with the shapes and in the order
-  `DSRLAgent.update` draws them, before the step (vmap cannot draw per-seed streams).
+- every random draw: taken from the seed's own generator, with the shapes and in the order the
+  agent's `update` draws them, before the step (vmap cannot draw per-seed streams).
 - replay, sampling RNG, episode seeds, logs: the adaptation loop's, one per seed (adapt.py).
 How close to a single run: every number of the step is the same maths; vmap's batched kernels round
 some products differently in the last bits (a strided robot-row `F.linear` in GATv2, ~1e-7 relative),
@@ -45,17 +46,18 @@ from torch.utils._pytree import tree_flatten, tree_map
 
 from socnav_mj.algos.dsrl import BASE_COND, NEXT_BASE_COND, DSRLAgent
 from socnav_mj.algos.replay import Batch
+from socnav_mj.algos.residual import BASE_ACTION, ResidualAgent, compose
 from socnav_mj.algos.sac_core import polyak_update
 from socnav_mj.nets import GaussianActor, TwinQ
 from socnav_mj.nets.gatv2 import DenseGATv2Conv
 from socnav_mj.nets.heads import _LOG_SQRT_2PI
 from socnav_mj.nets.noise import randn
 
-__all__ = ["STACKED_METHODS", "SeedGroup", "StackedDSRL", "StackedUpdate", "sample_with_noise",
-           "stackable"]
+__all__ = ["STACKED_METHODS", "SeedGroup", "StackedDSRL", "StackedResidual", "StackedUpdate",
+           "sample_with_noise", "stackable"]
 
 #: methods whose gradient step has a stacked form here
-STACKED_METHODS = ("dsrl",)
+STACKED_METHODS = ("dsrl", "residual", "policy_decorator")
 
 
 def stackable(method: str, config: Any) -> None:
@@ -329,17 +331,97 @@ def _per_seed(info: dict[str, Tensor], actor_info: dict[str, Tensor], due: list[
     return out
 
 
+# ---------------------------------------------------------------------------------------------------------
+# residual RL and Policy Decorator (one update: SACCore.update with ResidualAgent's hooks)
+# ---------------------------------------------------------------------------------------------------------
+class StackedResidual:
+    """`ResidualAgent.update` (= `SACCore.update` in SB3's order with the residual hooks) for S agents
+    of one config and one base; Policy Decorator's update is the same (its gate acts only while
+    collecting data)."""
+
+    def __init__(self, like: ResidualAgent) -> None:
+        self.cfg = like.cfg
+        self.actor, self.critic = _Stack(like.actor), _Stack(like.critic)
+
+    @staticmethod
+    def _draws(agent: ResidualAgent, b: int) -> list[Tensor]:
+        """The N(0, 1) draws of one update, from its generator, in its order and shapes: the actor's
+        sample at s (B, A), then the TD target's base noise w' (B, W) and residual at s' (B, A)."""
+        gen = agent.generator
+        return [randn((b, agent.action_dim), gen), randn((b, agent.noise_dim), gen),
+                randn((b, agent.action_dim), gen)]
+
+    def update(self, agents: Sequence[ResidualAgent], batches: Sequence[Batch]) -> list[dict[str, float]]:
+        """One gradient step of every agent on its own minibatch; returns each one's diagnostics."""
+        cfg, base, dev = self.cfg, agents[0].base, agents[0].device
+        if any(a.cfg != cfg or a.base_checksum != agents[0].base_checksum or a.device != dev
+               for a in agents):
+            raise ValueError("a stacked step needs agents of one config, one base and one device")
+        cores = [a.core for a in agents]
+        b, s_n = int(batches[0].reward.shape[0]), len(agents)
+        draws = [self._draws(a, b) for a in agents]
+        e_pi, w_next, e_next = (torch.stack([d[i] for d in draws]).to(dev, non_blocking=True)
+                                for i in range(3))
+        s, s2 = _stack_obs([x.obs for x in batches], dev), _stack_obs([x.next_obs for x in batches], dev)
+        a, r, d = (torch.stack([getattr(x, f) for x in batches]).to(dev, non_blocking=True)
+                   for f in ("action", "reward", "terminated"))
+        extras = _stack_obs([x.extras for x in batches], dev)
+        actors, critics = [x.actor for x in agents], [x.critic for x in agents]
+        max_norm = cores[0].max_grad_norm
+
+        # 1.-2. the actor's sample at s (its graph kept for step 5), then the temperature
+        a_pi, log_pi = self.actor(sample_with_noise, self.actor.params(actors, grad=True), s, e_pi)
+        alpha_loss = torch.stack([c.update_temperature(log_pi[i]) for i, c in enumerate(cores)])
+        alpha = torch.stack([c.alpha for c in cores])  # (S,) after the step, as in SACCore
+
+        # 3. y = r + gamma (1 - d) [min_j Qbar_j(s', a') - alpha log pi(r'|s')],
+        #    a' = clip(a_base(s') + s_res r'), a fresh base sample at s'
+        with torch.no_grad():
+            cond = extras[NEXT_BASE_COND] if NEXT_BASE_COND in extras else _over_seeds(base.encode, s2)
+            a_base_next = _over_seeds(base.decode, cond, w_next)  # (S, B, A)
+            res, logp_next = self.actor(sample_with_noise, self.actor.params(actors), s2, e_next)
+            next_a = compose(a_base_next, cfg.residual_scale * res)
+            p_target = self.critic.params([c.critic_target for c in cores])
+            next_v = torch.min(*self.critic(_forward, p_target, s2, next_a)) - alpha[:, None] * logp_next
+            y = r + cfg.gamma * (1.0 - d) * next_v  # (S, B)
+
+        # 4. critics
+        q1, q2 = self.critic(_forward, self.critic.params(critics, grad=True), s, a)  # (S, B) each
+        critic_loss = 0.5 * (_mse(q1, y) + _mse(q2, y))
+        _step([c.critic_optim for c in cores], critic_loss, critics, max_norm)
+
+        # 5. actor, through clip(a_base(s) + s_res a_pi) with a_base(s) as stored; critic frozen
+        with torch.no_grad():
+            p_critic = self.critic.params(critics)  # after the critic step
+            feats = self.critic(_features, p_critic, s)
+        policy_a = compose(extras[BASE_ACTION], cfg.residual_scale * a_pi)
+        pq = torch.min(*self.critic(_q_from_features, p_critic, feats, policy_a))
+        actor_loss = (alpha[:, None] * log_pi - pq).mean(-1)
+        _step([c.actor_optim for c in cores], actor_loss, actors, max_norm)
+
+        # 6. target critics
+        for agent in agents:
+            polyak_update(agent.core.critic_target, agent.critic, agent.core.tau)
+            agent.core.n_updates += 1
+        info = {"critic_loss": critic_loss, "actor_loss": actor_loss, "alpha_loss": alpha_loss,
+                "alpha": alpha, "q_mean": (0.5 * (q1 + q2)).mean(-1), "entropy": -log_pi.mean(-1)}
+        return _per_seed(info, {}, [], s_n)
+
+
 class StackedUpdate:
     """The stacked step of the agents' method, built from the first agents it is given."""
 
     def __init__(self) -> None:
-        self._impl: StackedDSRL | None = None
+        self._impl: StackedDSRL | StackedResidual | None = None
 
     def __call__(self, agents: Sequence[Any], batches: Sequence[Batch]) -> list[dict[str, float]]:
         if self._impl is None:
-            if not isinstance(agents[0], DSRLAgent):
+            if isinstance(agents[0], DSRLAgent):
+                self._impl = StackedDSRL(agents[0])
+            elif isinstance(agents[0], ResidualAgent):  # Policy Decorator too
+                self._impl = StackedResidual(agents[0])
+            else:
                 raise TypeError(f"no stacked step for {type(agents[0]).__name__}")
-            self._impl = StackedDSRL(agents[0])
         return self._impl.update(agents, batches)
 
 

@@ -42,8 +42,9 @@ Why it looks like this:
   `--preset NAME`, then `--set key=value`; the resolved config is recorded and compared on resume
   (not the spelling of the flags).
 - `--batch-seeds` trains the seeds in one process, their gradient steps stacked into one batched step
-  (socnav_mj.algos.seed_stack; DSRL): each seed keeps its agent, replay, RNGs, episode seeds, logs
-  and checkpoint; its numbers equal a single run's up to last-bit rounding (docs/performance.md).
+  (socnav_mj.algos.seed_stack; DSRL, residual RL, Policy Decorator): each seed keeps its agent,
+  replay, RNGs, episode seeds, logs and checkpoint; its numbers equal a single run's up to last-bit
+  rounding (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -838,7 +839,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "docs/performance.md)")
     p.add_argument("--batch-seeds", action="store_true",
                    help="train the --seeds together in one process, their gradient steps stacked into "
-                        "one batched step (DSRL; each seed keeps its own RNGs, replay, logs and "
+                        "one batched step (DSRL, residual RL, Policy Decorator; each seed keeps its own RNGs, replay, logs and "
                         "checkpoint; equal to separate runs up to last-bit rounding, docs/performance.md)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--no-progress", action="store_true")

@@ -126,6 +126,8 @@ class SocNavEnv(gymnasium.Env):
     - `num_pedestrians`: how many pedestrians (an integer >= 0).
     - `robot_visible`: whether pedestrians see and avoid the robot (CrowdNav: false).
     - `max_speed`: the robot's maximum speed [m/s], finite and > 0.
+    - `pedestrian_speed`: the pedestrians' preferred speed [m/s] (CrowdNav's v_pref; default 1),
+      finite and > 0; the HITL task sets it to the robot's (`baselines/hitl.toml` [crowd]).
 
     Every value is checked when the env is made; a bad one raises `TaskConfigError`.
 

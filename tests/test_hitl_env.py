@@ -73,7 +73,29 @@ def test_the_scenario_is_the_seeded_layout_scaled_into_the_area(env: HitlEnv) ->
     spacing = np.linalg.norm(sc.ped_starts[:, None] - sc.ped_starts[None], axis=2)
     assert spacing[np.triu_indices(5, 1)].min() >= min_spacing(0.3, 0.3, 0.2) - 1e-9
     assert env.task.flow.half_length == pytest.approx(7.0 * s)  # re-entries at the scaled ends
-    assert env.task.max_speed == 0.5 and env.config.time_limit == sim.time_limit
+    assert env.task.max_speed == 0.5 and env.config.time_limit == 45.0 != sim.time_limit
+    # the virtual crowd walks at the robot's speed (baselines/hitl.toml [crowd]); simulation's at 1 m/s
+    assert sim.pedestrian_speed == 1.0 and env.task.crowd.v_pref == 0.5
+
+
+def test_virtual_pedestrians_walk_at_the_configured_speed() -> None:
+    """[crowd] pedestrian_speed reaches the crowd: nobody walks faster, and the free ones walk at it."""
+    speeds = {}
+    for v in (0.5, 0.8):
+        st = load_settings()
+        st = dataclasses.replace(st, crowd=dataclasses.replace(st.crowd, pedestrian_speed=v))
+        e = HitlEnv("Corridor5KeepLeft", settings=st)
+        try:
+            e.reset(seed=3)
+            seen = []
+            for _ in range(8):
+                e.step(np.zeros(2, dtype=np.float32))
+                seen.append(np.linalg.norm(e.task.crowd.velocities, axis=1))
+            speeds[v] = np.concatenate(seen)
+        finally:
+            e.close()
+    for v, s in speeds.items():
+        assert s.max() <= v + 1e-6 and s.max() >= 0.9 * v, (v, s.max())
 
 
 def test_a_scripted_policy_reaches_the_goal_and_markers_follow(env: HitlEnv) -> None:

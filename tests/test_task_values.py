@@ -92,6 +92,8 @@ BAD_OVERRIDES = [
      r"override dynamics \(\[robot\] dynamics\) = 'heavy_paylod': unknown dynamics profile"),
     ({"robot_visible": "yes"}, r"override robot_visible \(\[crowd\] robot_visible\) = 'yes': must be true or false"),
     ({"num_pedestrians": 2.0}, r"override num_pedestrians \(\[scenario\] num_pedestrians\) = 2.0: must be an integer >= 0"),
+    ({"pedestrian_speed": 0.0},
+     r"override pedestrian_speed \(\[crowd\] pedestrian_speed\) = 0.0: must be a finite number > 0"),
 ]
 
 
@@ -119,3 +121,4 @@ def test_good_values_still_load_with_their_types():
     assert cfg.max_speed == 1.0 and isinstance(cfg.max_speed, float)
     assert cfg.num_pedestrians == 3 and cfg.crowd["robot_visible"] is True
     assert cfg.pedestrian_radius == 0.3 and cfg.radius == 0.3 and cfg.version == 1  # newest
+    assert cfg.pedestrian_speed == 1.0 and load_config("Circle15", pedestrian_speed=0.5).pedestrian_speed == 0.5

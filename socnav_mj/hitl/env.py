@@ -118,6 +118,7 @@ def hitl_task_config(task: str | TaskConfig, settings: HitlSettings) -> TaskConf
     cfg = dataclasses.replace(
         sim, scenario=scenario, crowd=dict(sim.crowd), robot="mecanum", dynamics=None,
         max_speed=min(sim.max_speed, settings.robot.max_speed), time_limit=time_limit,
+        pedestrian_speed=settings.crowd.pedestrian_speed or sim.pedestrian_speed,
         extras={**sim.extras, "hitl": {"scale": s, "area": [settings.area.width, settings.area.length],
                                        "start_pose": list(settings.area.start_pose)}},
     )

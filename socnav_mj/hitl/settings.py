@@ -46,6 +46,15 @@ class AreaSettings:
 
 
 @dataclass(frozen=True)
+class CrowdSettings:
+    """The virtual pedestrians."""
+
+    pedestrian_speed: float | None = None  # m/s, their preferred speed; None: the task's (1 m/s)
+
+    _checks = {"pedestrian_speed": lambda v: v is None or _positive(v)}
+
+
+@dataclass(frozen=True)
 class RobotSettings:
     """The physical base as the learner's side commands it."""
 
@@ -123,6 +132,7 @@ class HitlSettings:
     """All HITL settings (`load_settings()` reads them from `baselines/hitl.toml`)."""
 
     area: AreaSettings = field(default_factory=AreaSettings)
+    crowd: CrowdSettings = field(default_factory=CrowdSettings)
     robot: RobotSettings = field(default_factory=RobotSettings)
     safety: SafetySettings = field(default_factory=SafetySettings)
     reset: ResetSettings = field(default_factory=ResetSettings)
@@ -137,7 +147,7 @@ class HitlSettings:
 
 
 _TABLES: dict[str, type] = {
-    "area": AreaSettings, "robot": RobotSettings, "safety": SafetySettings,
+    "area": AreaSettings, "crowd": CrowdSettings, "robot": RobotSettings, "safety": SafetySettings,
     "reset": ResetSettings, "standin": StandinSettings, "experiment": ExperimentSettings,
 }
 

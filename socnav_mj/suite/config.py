@@ -57,6 +57,8 @@ class TaskConfig:
     extras: dict[str, Any] = field(default_factory=dict)
     #: pedestrian radius [m] ([crowd] pedestrian_radius; CrowdNav's 0.3)
     pedestrian_radius: float = 0.3
+    #: pedestrians' preferred speed [m/s] ([crowd] pedestrian_speed; CrowdNav's v_pref = 1)
+    pedestrian_speed: float = 1.0
     #: the N of the gymnasium id `socnav_mj/<name>-vN`
     version: int = 0
 
@@ -221,6 +223,7 @@ SCHEMA: dict[str, dict[str, Spec]] = {
         "model": Spec(str, choices=CROWD_MODELS, noun="crowd model"),
         "robot_visible": Spec(bool),
         "pedestrian_radius": _POSITIVE,
+        "pedestrian_speed": _POSITIVE,
     },
     "robot": {
         "name": Spec(str, choices=_robot_names(), noun="robot"),
@@ -238,6 +241,7 @@ DEFAULTS: dict[tuple[str, str], Any] = {
     ("crowd", "model"): "orca",
     ("crowd", "robot_visible"): False,
     ("crowd", "pedestrian_radius"): 0.3,
+    ("crowd", "pedestrian_speed"): 1.0,
     ("robot", "name"): "mecanum",
     ("robot", "radius"): 0.3,
     ("robot", "max_speed"): 1.0,
@@ -256,6 +260,7 @@ OVERRIDE_KEYS: dict[str, tuple[str, str]] = {
     "num_pedestrians": ("scenario", "num_pedestrians"),
     "robot_visible": ("crowd", "robot_visible"),
     "max_speed": ("robot", "max_speed"),
+    "pedestrian_speed": ("crowd", "pedestrian_speed"),
 }
 OVERRIDES = tuple(OVERRIDE_KEYS)
 
@@ -513,6 +518,7 @@ def parse_config(raw: dict[str, Any], source: str) -> TaskConfig:
         scenario=scenario,
         crowd={"model": crowd["model"], "robot_visible": crowd["robot_visible"]},
         pedestrian_radius=crowd["pedestrian_radius"],
+        pedestrian_speed=crowd["pedestrian_speed"],
         robot=robot["name"],
         radius=robot["radius"],
         max_speed=robot["max_speed"],
@@ -539,6 +545,7 @@ def validate(cfg: TaskConfig) -> None:
         ("crowd", "model"): cfg.crowd.get("model", "orca"),
         ("crowd", "robot_visible"): cfg.crowd.get("robot_visible", False),
         ("crowd", "pedestrian_radius"): cfg.pedestrian_radius,
+        ("crowd", "pedestrian_speed"): cfg.pedestrian_speed,
         ("robot", "name"): cfg.robot,
         ("robot", "radius"): cfg.radius,
         ("robot", "max_speed"): cfg.max_speed,
@@ -611,5 +618,7 @@ def apply_overrides(cfg: TaskConfig, **overrides: Any) -> TaskConfig:
             cfg.crowd["robot_visible"] = value
         elif key == "max_speed":
             cfg.max_speed = value
+        elif key == "pedestrian_speed":
+            cfg.pedestrian_speed = value
     validate(cfg)
     return cfg

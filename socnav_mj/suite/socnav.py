@@ -170,6 +170,7 @@ class SocialNavigation(base.Task):
         self.crowd = Crowd(
             model=crowd.get("model", "orca"),
             ped_radius=config.pedestrian_radius,
+            v_pref=config.pedestrian_speed,
             robot_visible=bool(crowd.get("robot_visible", False)),
             robot_radius=config.radius,
         )

@@ -3,19 +3,29 @@
 Every number the HITL task, the safety layer, the drive-back and the stand-in use comes from here,
 with its source in the TOML. A user's `--settings FILE` holds any subset of the same tables and
 keys; it is laid over the shipped file, and an unknown table, key or a value of the wrong type
-or range raises `HitlSettingsError` naming the file and the key.
+or range raises `HitlSettingsError` naming the file and the key. Each table's types and ranges are
+checked the way the methods' hyperparameters are (`socnav_mj.algos.hparams`: the field's annotation,
+finite floats, a `RULES` table of `Rule`s), so a value means the same and fails the same in both.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from socnav_mj._paths import BASELINES_DIR
+from socnav_mj.algos.hparams import (
+    COUNT,
+    HParamValueError,
+    Rule,
+    at_least,
+    one_of,
+    positive,
+    validate_config,
+)
 
 #: the shipped settings
 DEFAULT_FILE = BASELINES_DIR / "hitl.toml"
@@ -25,16 +35,18 @@ class HitlSettingsError(ValueError):
     """A HITL settings file or value that cannot be used."""
 
 
-def _positive(v: float) -> bool:
-    return math.isfinite(v) and v > 0
+class _Table:
+    """A table of the settings: its fields are type- and range-checked whenever one is built (from
+    a file, a record or `dataclasses.replace` in code), by the fields' annotations and `RULES`."""
 
+    RULES: ClassVar[dict[str, Rule]] = {}
 
-def _nonneg(v: float) -> bool:
-    return math.isfinite(v) and v >= 0
+    def __post_init__(self) -> None:
+        validate_config(self)  # also makes ints floats and lists tuples where the field says so
 
 
 @dataclass(frozen=True)
-class AreaSettings:
+class AreaSettings(_Table):
     """The allowed floor area and where the scaled scenario sits in it."""
 
     width: float = 6.0  # m, lateral (task x)
@@ -42,31 +54,32 @@ class AreaSettings:
     scale: float = 0.75  # scenario positions x scale
     start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the task's start pose in odom
 
-    _checks = {"width": _positive, "length": _positive, "scale": _positive}
+    RULES: ClassVar[dict[str, Rule]] = {"width": positive(), "length": positive(), "scale": positive()}
 
 
 @dataclass(frozen=True)
-class CrowdSettings:
+class CrowdSettings(_Table):
     """The virtual pedestrians."""
 
     pedestrian_speed: float | None = None  # m/s, their preferred speed; None: the task's (1 m/s)
 
-    _checks = {"pedestrian_speed": lambda v: v is None or _positive(v)}
+    RULES: ClassVar[dict[str, Rule]] = {"pedestrian_speed": positive()}  # None passes a Rule
 
 
 @dataclass(frozen=True)
-class RobotSettings:
+class RobotSettings(_Table):
     """The physical base as the learner's side commands it."""
 
     max_speed: float = 0.5  # m/s
     heading_gain: float = 1.0  # 1/s
     max_yaw_rate: float = 0.5  # rad/s
 
-    _checks = {"max_speed": _positive, "heading_gain": _nonneg, "max_yaw_rate": _positive}
+    RULES: ClassVar[dict[str, Rule]] = {
+        "max_speed": positive(), "heading_gain": at_least(0), "max_yaw_rate": positive()}
 
 
 @dataclass(frozen=True)
-class SafetySettings:
+class SafetySettings(_Table):
     """When the safety layer stops the base, and how it measures the stop."""
 
     stale_periods: float = 2.0  # odometry older than this many control periods is a fault
@@ -75,13 +88,13 @@ class SafetySettings:
     stop_timeout: float = 3.0  # s, link clock
     max_command_delay: float = 1.0  # control periods from a tick to its command (overrun)
 
-    _checks = {"stale_periods": _positive, "check_interval": _positive,
-               "stop_speed": _positive, "stop_timeout": _positive,
-               "max_command_delay": _positive}
+    RULES: ClassVar[dict[str, Rule]] = {
+        "stale_periods": positive(), "check_interval": positive(), "stop_speed": positive(),
+        "stop_timeout": positive(), "max_command_delay": positive()}
 
 
 @dataclass(frozen=True)
-class ResetSettings:
+class ResetSettings(_Table):
     """The drive-back to the start pose between episodes."""
 
     period: float = 0.1
@@ -91,12 +104,13 @@ class ResetSettings:
     speed_tolerance: float = 0.02
     timeout: float = 60.0
 
-    _checks = {"period": _positive, "gain": _positive, "position_tolerance": _positive,
-               "yaw_tolerance": _positive, "speed_tolerance": _positive, "timeout": _positive}
+    RULES: ClassVar[dict[str, Rule]] = {
+        "period": positive(), "gain": positive(), "position_tolerance": positive(),
+        "yaw_tolerance": positive(), "speed_tolerance": positive(), "timeout": positive()}
 
 
 @dataclass(frozen=True)
-class StandinSettings:
+class StandinSettings(_Table):
     """The stand-in base (`socnav_mj.hitl.sim.SimulatedBase`)."""
 
     dynamics: str = "hitl_base"
@@ -107,12 +121,13 @@ class StandinSettings:
     pose_noise: float = 0.005  # m and rad
     watchdog: float = 0.5  # s
 
-    _checks = {"firmware_rate": _positive, "odom_rate": _positive, "latency": _nonneg,
-               "jitter": _nonneg, "pose_noise": _nonneg, "watchdog": _positive}
+    RULES: ClassVar[dict[str, Rule]] = {
+        "firmware_rate": positive(), "odom_rate": positive(), "latency": at_least(0),
+        "jitter": at_least(0), "pose_noise": at_least(0), "watchdog": positive()}
 
 
 @dataclass(frozen=True)
-class ExperimentSettings:
+class ExperimentSettings(_Table):
     """The paper's HITL experiment (what `hitl adapt` defaults to)."""
 
     tasks: tuple[str, ...] = ("Corridor5KeepLeft", "Corridor5KeepRight")
@@ -122,9 +137,9 @@ class ExperimentSettings:
     update_schedule: str = "episode"
     time_limit: float | None = None  # s; None: the task's (short episodes for smoke tests)
 
-    _checks = {"episodes": lambda v: v >= 1, "window": lambda v: v >= 1,
-               "update_schedule": lambda v: v in ("step", "episode"),
-               "time_limit": lambda v: v is None or _positive(v)}
+    RULES: ClassVar[dict[str, Rule]] = {
+        "episodes": COUNT, "window": COUNT, "update_schedule": one_of("step", "episode"),
+        "time_limit": positive()}
 
 
 @dataclass(frozen=True)
@@ -161,52 +176,18 @@ def json_ready(obj: Any) -> Any:
     return obj
 
 
-def _convert(source: str, where: str, value: Any, default: Any, hint: str) -> Any:
-    """`value` in the type of the field (`default` tells it), or HitlSettingsError."""
-    bad = HitlSettingsError(f"{source}: {where} = {value!r}: expected {hint}")
-    if value is None and "None" in hint:
-        return None
-    if isinstance(default, tuple):
-        if not isinstance(value, (list, tuple)):
-            raise bad
-        item = type(default[0])() if default else ""
-        return tuple(_convert(source, where, v, item, hint) for v in value)
-    if isinstance(default, bool) or isinstance(value, bool):
-        raise bad
-    if isinstance(default, float) or (default is None and "float" in hint):
-        if not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise bad
-        return float(value)
-    if isinstance(default, int):
-        if not isinstance(value, int):
-            raise bad
-        return value
-    if isinstance(default, str):
-        if not isinstance(value, str):
-            raise bad
-        return value
-    raise bad
-
-
 def _build(source: str, name: str, cls: type, table: Any, base: Any) -> Any:
+    """`base` with the values of `table` (checked by `cls`'s `validate_config`), or HitlSettingsError."""
     if not isinstance(table, dict):
         raise HitlSettingsError(f"{source}: [{name}] must be a table")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    fields = sorted(f.name for f in dataclasses.fields(cls))
     unknown = sorted(set(table) - set(fields))
     if unknown:
-        raise HitlSettingsError(
-            f"{source}: unknown key(s) {unknown} in [{name}]; allowed: {sorted(fields)}")
-    values = {}
-    for key, value in table.items():
-        default = getattr(base, key)
-        hint = str(fields[key].type)
-        values[key] = _convert(source, f"[{name}] {key}", value, default, hint)
-        check = cls._checks.get(key)
-        if check is not None and not check(values[key]):
-            raise HitlSettingsError(f"{source}: [{name}] {key} = {value!r} is out of range")
-    if name == "area" and "start_pose" in values and len(values["start_pose"]) != 3:
-        raise HitlSettingsError(f"{source}: [area] start_pose must be [x, y, yaw]")
-    return dataclasses.replace(base, **values)
+        raise HitlSettingsError(f"{source}: unknown key(s) {unknown} in [{name}]; allowed: {fields}")
+    try:
+        return dataclasses.replace(base, **table)
+    except HParamValueError as exc:
+        raise HitlSettingsError(f"{source}: [{name}] {exc}") from None
 
 
 def _apply(settings: HitlSettings, raw: dict[str, Any], source: str) -> HitlSettings:

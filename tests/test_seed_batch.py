@@ -29,7 +29,7 @@ from test_update_equivalence import SMALL, filled
 
 from socnav_mj.algos.dsrl import DSRLAgent, DSRLConfig
 from socnav_mj.algos.registry import get_method
-from socnav_mj.algos.seed_stack import SeedGroup, StackedUpdate, sample_with_noise
+from socnav_mj.algos.seed_stack import SeedGroup, StackedUpdate
 from socnav_mj.pipeline import adapt as adapt_mod
 from socnav_mj.pipeline.adapt import AdaptSettings, adapt, adapt_seed
 
@@ -69,13 +69,18 @@ def agents_and_data(seeds: list[int], method: str = "dsrl", **cfg_kw: object
             [np.random.default_rng(s) for s in seeds])
 
 
-def test_sample_with_noise_is_the_actors_sample_bit_for_bit() -> None:
+def test_a_sample_with_its_noise_given_is_the_generators_sample_bit_for_bit() -> None:
+    """The stacked step draws each seed's noise first and hands it to `GaussianActor.sample`."""
     agent = DSRLAgent(tiny_base(), DSRLConfig.from_toml(**SMALL), seed=0)
     obs = filled(40).sample(32, np.random.default_rng(0)).obs
     want = agent.actor.sample(obs, torch.Generator().manual_seed(7))
     noise = torch.randn((32, agent.noise_dim), generator=torch.Generator().manual_seed(7))
-    got = sample_with_noise(agent.actor, obs, noise)
+    got = agent.actor.sample(obs, noise=noise)
     assert all(torch.equal(x, y) for x, y in zip(want, got, strict=True))
+    other = agent.actor.sample(obs, noise=noise + 1.0)
+    assert not torch.equal(other[0], want[0])  # the given noise is what it uses
+    with pytest.raises(ValueError, match="deterministic"):
+        agent.actor.sample(obs, deterministic=True, noise=noise)
 
 
 CASES = {

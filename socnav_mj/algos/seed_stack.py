@@ -50,11 +50,10 @@ from socnav_mj.algos.residual import BASE_ACTION, ResidualAgent, compose
 from socnav_mj.algos.sac_core import polyak_update
 from socnav_mj.nets import GaussianActor, TwinQ
 from socnav_mj.nets.gatv2 import DenseGATv2Conv
-from socnav_mj.nets.heads import _LOG_SQRT_2PI
 from socnav_mj.nets.noise import randn
 
 __all__ = ["STACKED_METHODS", "SeedGroup", "StackedDSRL", "StackedResidual", "StackedUpdate",
-           "sample_with_noise", "stackable"]
+           "stackable"]
 
 #: methods whose gradient step has a stacked form here
 STACKED_METHODS = ("dsrl", "residual", "policy_decorator")
@@ -73,15 +72,9 @@ def stackable(method: str, config: Any) -> None:
 # ---------------------------------------------------------------------------------------------------------
 # S modules of one architecture as one vmapped function
 # ---------------------------------------------------------------------------------------------------------
-def sample_with_noise(actor: GaussianActor, obs: dict[str, Tensor], noise: Tensor) -> tuple[Tensor, Tensor]:
-    """`GaussianActor.sample(obs, generator)` with its N(0, 1) draw `noise` (B, A) given: the same
-    ops in the same order (tests/test_seed_batch.py checks it bit for bit), for use under vmap."""
-    mean, log_std = actor(obs)
-    u = mean + log_std.exp() * noise  # (B, A)
-    y = torch.tanh(u)
-    log_prob = -0.5 * noise.pow(2) - log_std - _LOG_SQRT_2PI
-    log_prob = log_prob - torch.log(actor.action_scale * (1.0 - y.pow(2)) + 1e-6)
-    return actor.action_scale * y, log_prob.sum(-1)
+def _sample(actor: GaussianActor, obs: dict[str, Tensor], noise: Tensor) -> tuple[Tensor, Tensor]:
+    # the N(0, 1) draws are taken from each seed's generator before the step: vmap cannot draw
+    return actor.sample(obs, noise=noise)
 
 
 def _features(net: TwinQ, obs: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
@@ -252,11 +245,11 @@ class StackedDSRL:
         # decode_all: a' = pi_dp(s', w'), w' ~ pi^w(s'), and the K distillation actions, one decode
         with torch.no_grad():
             p_actor = self.actor.params(actors)
-            w_next, logp_next = self.actor(sample_with_noise, p_actor, s2, e_next)  # (S, B, W), (S, B)
+            w_next, logp_next = self.actor(_sample, p_actor, s2, e_next)  # (S, B, W), (S, B)
             w = w_dist.clamp(-cfg.noise_bound, cfg.noise_bound) if cfg.clip_distill_noise else w_dist
             if e_rows is not None:  # (S, K, B, W): the first n rows' actor samples in every step k
                 n = e_rows.shape[1]
-                w[:, :, :n] = self.actor(sample_with_noise, p_actor,
+                w[:, :, :n] = self.actor(_sample, p_actor,
                                          {key: v[:, :n] for key, v in s.items()}, e_rows)[0].unsqueeze(1)
             if BASE_COND in extras:
                 cond = torch.cat([extras[NEXT_BASE_COND], extras[BASE_COND]], dim=1)  # (S, 2B, C)
@@ -299,7 +292,7 @@ class StackedDSRL:
         if due:
             sub = (lambda t: t) if len(due) == s_n else (lambda t: t[due])
             s_due = {key: sub(v) for key, v in s.items()}
-            w_pi, log_pi = self.actor(sample_with_noise, self.actor.params([actors[i] for i in due], grad=True),
+            w_pi, log_pi = self.actor(_sample, self.actor.params([actors[i] for i in due], grad=True),
                                       s_due, e_pi)  # (S', B, W), (S', B)
             with torch.no_grad():
                 p_qw = self.q_w.params([q_ws[i] for i in due])  # after the distillation; frozen
@@ -370,7 +363,7 @@ class StackedResidual:
         max_norm = cores[0].max_grad_norm
 
         # 1.-2. the actor's sample at s (its graph kept for step 5), then the temperature
-        a_pi, log_pi = self.actor(sample_with_noise, self.actor.params(actors, grad=True), s, e_pi)
+        a_pi, log_pi = self.actor(_sample, self.actor.params(actors, grad=True), s, e_pi)
         alpha_loss = torch.stack([c.update_temperature(log_pi[i]) for i, c in enumerate(cores)])
         alpha = torch.stack([c.alpha for c in cores])  # (S,) after the step, as in SACCore
 
@@ -379,7 +372,7 @@ class StackedResidual:
         with torch.no_grad():
             cond = extras[NEXT_BASE_COND] if NEXT_BASE_COND in extras else _over_seeds(base.encode, s2)
             a_base_next = _over_seeds(base.decode, cond, w_next)  # (S, B, A)
-            res, logp_next = self.actor(sample_with_noise, self.actor.params(actors), s2, e_next)
+            res, logp_next = self.actor(_sample, self.actor.params(actors), s2, e_next)
             next_a = compose(a_base_next, cfg.residual_scale * res)
             p_target = self.critic.params([c.critic_target for c in cores])
             next_v = torch.min(*self.critic(_forward, p_target, s2, next_a)) - alpha[:, None] * logp_next

@@ -84,15 +84,21 @@ class GaussianActor(nn.Module):
         return self.mu(h), log_std
 
     def sample(
-        self, obs: Obs, generator: torch.Generator | None = None, deterministic: bool = False
+        self, obs: Obs, generator: torch.Generator | None = None, deterministic: bool = False,
+        noise: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Reparameterised action (B, A) in [-scale, scale] and its log-prob (B,).
 
         log pi = sum_i [log N(u_i; mu_i, sigma_i) - log(scale * (1 - tanh(u_i)^2) + 1e-6)]
         (CleanRL form; identical to SB3's for scale 1). Deterministic: a = scale * tanh(mu).
+        `noise` (B, A): the N(0, 1) draw taken beforehand instead of from `generator` (the same
+        numbers then, bit for bit); the seed-stacked step needs it, since vmap cannot draw per seed.
         """
         mean, log_std = self(obs)
-        if deterministic:
+        if noise is not None:
+            if deterministic:
+                raise ValueError("a deterministic sample takes no noise")
+        elif deterministic:
             noise = torch.zeros_like(mean)
         else:
             noise = randn(mean.shape, generator, mean.device, mean.dtype)  # drawn on the generator's device

@@ -8,8 +8,10 @@
 #    run where they count) plus the CPU equivalence and device tests next to them;
 # 2. a smoke run of `socnav-mj adapt --device cuda` (3 episodes, a short warm-up) and
 #    its resume on the CPU, as a user would do it;
-# 3. the update benchmark with its GPU rows (benchmarks/bench_updates.py --device cuda) and the
-#    DDIM latencies on the GPU, written to benchmarks/results/updates_gpu.json and diffusion_gpu.json.
+# 3. the update benchmark with its GPU rows (benchmarks/bench_updates.py --device cuda), the
+#    DDIM latencies on the GPU and the seed-batched steps against the seeds one by one on the GPU
+#    (benchmarks/bench_seed_batch.py --device cuda, its CPU rows beside them), written to
+#    benchmarks/results/updates_gpu.json, diffusion_gpu.json and seed_batch_gpu.json.
 # It needs torch with CUDA in that environment (pip install torch==2.13.0 with the CUDA wheel) and
 # stable-baselines3 for the reference rows. Everything is written under benchmarks/results/ and a
 # temporary run folder; the output ends with PASS or FAIL.
@@ -60,6 +62,8 @@ timeout 1800 "$PY" benchmarks/bench_updates.py --device cuda --repeats 3 \
   --out benchmarks/results/updates_gpu.json || status=1
 timeout 900 "$PY" benchmarks/bench_diffusion.py --device cuda --repeats 5 \
   --out benchmarks/results/diffusion_gpu.json || status=1
+timeout 1800 "$PY" benchmarks/bench_seed_batch.py --device cuda --repeats 6 \
+  --out benchmarks/results/seed_batch_gpu.json || status=1
 
 if [ "$status" = 0 ]; then echo "PASS"; else echo "FAIL"; fi
 exit "$status"

@@ -77,6 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, required=True)
     p.add_argument("--window", type=int, default=100)
     p.add_argument("--out", required=True)
+    p.add_argument("--figure", default="per_eval_sim",
+                   help="the figure's file name (real_compare for the HITL experiment)")
     args = p.parse_args(argv)
     sources = [parse_source(s, args.seeds) for s in args.source]
     methods = list(dict.fromkeys(m for m, _, _, _ in sources))
@@ -94,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         all_seeds = sorted({s for *_, seeds in sources for s in seeds})
         notes = [f"{m}/{t}: seeds {seeds} only" for m, t, _, seeds in sources if seeds != all_seeds]
         result = write_comparison(Path(args.out), analyses, notes, methods, tasks, all_seeds,
-                                  args.window, args.episodes)
+                                  args.window, args.episodes, figure=args.figure)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     print(json.dumps({k: result[k] for k in ("figures", "orderings")}, indent=1, default=str))

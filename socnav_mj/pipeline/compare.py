@@ -998,9 +998,11 @@ def write_outputs(out: Path, methods: Sequence[str], tasks: Sequence[str], seeds
 
 def write_comparison(out: Path, analyses: Mapping[str, Mapping[str, Any]], notes: list[str],
                      methods: Sequence[str], tasks: Sequence[str], seeds: Sequence[int],
-                     window: int, episodes: int | None) -> dict[str, Any]:
+                     window: int, episodes: int | None,
+                     figure: str = "per_eval_sim") -> dict[str, Any]:
     """Fig. per_eval_sim, `summary.{json,md}` and `orderings.{json,md}` from analyses ({method:
-    {task: analyse_run(...)}}), wherever those came from (a grid, or logs kept in results/)."""
+    {task: analyse_run(...)}}), wherever those came from (a grid, or logs kept in results/).
+    `figure` names the figure's files (the HITL experiment's is the paper's real_compare)."""
     from socnav_mj.eval.plots import plot_method_comparison
     from socnav_mj.pipeline.common import atomic_write_json
 
@@ -1012,7 +1014,7 @@ def write_comparison(out: Path, analyses: Mapping[str, Mapping[str, Any]], notes
                          "differences stay valid per run, the methods' curves start from different bases")
     order = orderings(summary, tasks)
     out.mkdir(parents=True, exist_ok=True)
-    figs = plot_method_comparison(analyses, out / "per_eval_sim.png", tasks=tasks)
+    figs = plot_method_comparison(analyses, out / f"{figure}.png", tasks=tasks)
     meta = {"methods": list(methods), "tasks": list(tasks), "seeds": list(seeds), "window": window,
             "episodes": episodes, "notes": notes}
     atomic_write_json(out / "summary.json", meta | {"summary": summary, "analyses": analyses})

@@ -81,7 +81,7 @@ from socnav_mj.hitl.safety import SIGNALS, HitlFault, SafetyMonitor, SignalLatch
 from socnav_mj.hitl.settings import HitlSettings, load_settings
 from socnav_mj.robots.base import Robot, RobotState
 from socnav_mj.suite.config import TaskConfig, load_config, validate
-from socnav_mj.suite.socnav import SocialNavigation, build_physics
+from socnav_mj.suite.socnav import SocialNavigation, action_array, build_physics
 
 #: comparisons of link times allow this much float round-off [s]
 EPS = 1e-6
@@ -450,12 +450,7 @@ class HitlEnv(gymnasium.Env):
 
     def _step(self, action):
         task, link, timing = self.task, self.link, self._timing
-        try:
-            a = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"action must be a numeric array of shape (2,), got {action!r}") from exc
-        if a.shape != (2,):
-            raise ValueError(f"action must have shape (2,), got shape {a.shape}")
+        a = action_array(action)
         if not np.all(np.isfinite(a)):
             return self._on_fault("bad_command", f"action {a.tolist()} is not finite (NaN or inf)")
         if task.step_count == 0:

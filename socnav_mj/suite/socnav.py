@@ -118,18 +118,25 @@ def build_physics(robot: Robot, num_pedestrians: int, pedestrian_radius: float |
 _FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 
 
-def _check_action(action) -> tuple[float, float]:
-    """The action as two finite floats, or a ValueError that says what is wrong with it."""
-    if type(action) is np.ndarray and action.shape == (2,) and action.dtype in _FLOAT_DTYPES:
-        ax, ay = action.tolist()  # the common case: exact, without a float64 copy
-        if math.isfinite(ax) and math.isfinite(ay):
-            return ax, ay
+def action_array(action) -> np.ndarray:
+    """The action as a float64 array of shape (2,), or a ValueError naming what is wrong with it
+    (finiteness is the caller's: the simulated task refuses NaN, the HITL task stops the base)."""
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"action must be a numeric array of shape (2,), got {action!r}") from exc
     if a.shape != (2,):
         raise ValueError(f"action must have shape (2,), got shape {a.shape}")
+    return a
+
+
+def _check_action(action) -> tuple[float, float]:
+    """The action as two finite floats, or a ValueError that says what is wrong with it."""
+    if type(action) is np.ndarray and action.shape == (2,) and action.dtype in _FLOAT_DTYPES:
+        ax, ay = action.tolist()  # the common case: exact, without a float64 copy
+        if math.isfinite(ax) and math.isfinite(ay):
+            return ax, ay
+    a = action_array(action)
     ax, ay = float(a[0]), float(a[1])
     if not (math.isfinite(ax) and math.isfinite(ay)):
         raise ValueError(f"action must be finite, got {[ax, ay]} (NaN or inf)")

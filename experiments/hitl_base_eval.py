@@ -1,10 +1,11 @@
 """The shipped base policy on the HITL task, against the simulated task at the base's speed.
 
-The same training seeds (2000..) on Corridor5KeepLeft and Corridor5KeepRight, task versions v0
-(the crowd the base was trained on) and v1:
-- simulated: `SocNavEnv`, the mecanum rover with the `hitl_base` profile (0.5 m/s, 0.05 s delay);
-- HITL: `HitlEnv` on the in-process stand-in, at the shipped scale (3/4) and at scale 1 (the
-  8 m route in the 9 m area, 0.2 m behind the start).
+The same training seeds (2000..) on Corridor5KeepLeft-v0 and Corridor5KeepRight-v0 (the crowd the
+base was trained on), the mecanum rover with the `hitl_base` profile (0.5 m/s, 0.05 s delay):
+- simulated: `SocNavEnv` with the pedestrians at 1 m/s (the simulated task) and at 0.5 m/s;
+- HITL: `HitlEnv` on the in-process stand-in at the shipped settings (`baselines/hitl.toml`: scale
+  3/4, pedestrians at the robot's 0.5 m/s, 45 s episodes) and with the pedestrians at 1 m/s in
+  30 s episodes (the simulated task's crowd and time limit).
 
     python experiments/hitl_base_eval.py [--episodes 50]
 
@@ -62,22 +63,23 @@ def main() -> int:
     seeds = range(2000, 2000 + args.episodes)
     rows = []
     t0 = time.perf_counter()
-    for task in ("Corridor5KeepLeft", "Corridor5KeepRight"):
-        for version in ("v0", "v1"):
-            name = f"{task}-{version}"
-            env = SocNavEnv(name, robot="mecanum", dynamics="hitl_base")
-            rows.append({"task": name, "env": "simulated, hitl_base (0.5 m/s)",
+    for task in ("Corridor5KeepLeft-v0", "Corridor5KeepRight-v0"):
+        for speed in (1.0, settings.crowd.pedestrian_speed):
+            env = SocNavEnv(task, robot="mecanum", dynamics="hitl_base", pedestrian_speed=speed)
+            rows.append({"task": task, "env": f"simulated, hitl_base, pedestrians {speed:g} m/s",
                          **summary([run_episode(env, policy, s) for s in seeds])})
             print(json.dumps(rows[-1]), flush=True)
-            for scale in (settings.area.scale, 1.0):
-                st = dataclasses.replace(settings, area=dataclasses.replace(settings.area,
-                                                                            scale=scale))
-                env = HitlEnv(name, settings=st, signals=SignalLatch())
-                eps = [run_episode(env, policy, s) for s in seeds]
-                left = sum(1 for e in eps if not (e.success or e.collision or e.timeout))
-                rows.append({"task": name, "env": f"HITL, in-process stand-in, scale {scale:g}",
-                             **summary(eps), "left_area": round(left / len(eps), 3)})
-                print(json.dumps(rows[-1]), flush=True)
+        simulated_crowd = dataclasses.replace(
+            settings, crowd=dataclasses.replace(settings.crowd, pedestrian_speed=1.0),
+            experiment=dataclasses.replace(settings.experiment, time_limit=30.0))
+        for label, st in (("shipped settings", settings),
+                          ("pedestrians 1 m/s, 30 s", simulated_crowd)):
+            env = HitlEnv(task, settings=st, signals=SignalLatch())
+            eps = [run_episode(env, policy, s) for s in seeds]
+            left = sum(1 for e in eps if not (e.success or e.collision or e.timeout))
+            rows.append({"task": task, "env": f"HITL, in-process stand-in, {label}",
+                         **summary(eps), "left_area": round(left / len(eps), 3)})
+            print(json.dumps(rows[-1]), flush=True)
     result = {"command": "python experiments/hitl_base_eval.py --episodes " + str(args.episodes),
               "policy": "shipped base (assets/policies/base_qsm_multiseed.pt)",
               "seeds": [seeds[0], seeds[-1]], "rows": rows,

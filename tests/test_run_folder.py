@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import fcntl
+import json
 import os
 import shlex
 import signal
@@ -349,3 +350,17 @@ def test_adapt_without_base_reference_ends_with_a_summary(tmp_path: Path, base_f
     assert not (out / "seed_0" / "base_episodes.csv").exists() or not rows(
         out / "seed_0" / "base_episodes.csv")
     assert (out / "adapt_summary.json").is_file()
+
+
+def test_stopped_exit_reports_the_signal_the_place_and_the_resume_command(capsys) -> None:
+    from socnav_mj.pipeline.run_folder import stopped_exit
+
+    assert stopped_exit("adapt", {"stopped_by_signal": None}, "", ["socnav-mj", "adapt"], True) is None
+    assert capsys.readouterr().out == ""
+    result = {"stopped_by_signal": 15, "episodes": 3}
+    code = stopped_exit("distill", result, " at step 7", ["socnav-mj", "distill", "--out", "r x"], True)
+    out, err = capsys.readouterr()
+    assert code == 128 + 15
+    assert err.strip() == ("socnav-mj distill: stopped by signal 15 at step 7. to continue this run: "
+                           "socnav-mj distill --out 'r x' --resume")
+    assert json.loads(out) == result

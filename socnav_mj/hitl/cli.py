@@ -340,12 +340,12 @@ def cmd_adapt(args: argparse.Namespace) -> int:
             print(f"socnav-mj hitl adapt: {fault}; resuming ({faults} of --max-faults "
                   f"{args.max_faults})", file=sys.stderr)
             args.resume = True
-    if result.get("stopped_by_signal"):
-        print(f"socnav-mj hitl adapt: stopped by signal {result['stopped_by_signal']}; "
-              f"checkpoint written. {_resume_hint(args)}", file=sys.stderr)
-        if args.json:
-            print(json.dumps(result))
-        return 128 + int(result["stopped_by_signal"])
+    from socnav_mj.pipeline.run_folder import stopped_exit
+
+    stopped = stopped_exit("hitl adapt", result, "; checkpoint written", _command_line(args),
+                           args.json)
+    if stopped is not None:
+        return stopped
     result["wall_s"] = round(time.perf_counter() - t0, 3)
     result["faults_resumed"] = faults
     result["link_timing"] = {f"seed_{s}": timing_summary(Path(args.out) / f"seed_{s}")

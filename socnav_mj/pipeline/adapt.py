@@ -90,7 +90,7 @@ from socnav_mj.pipeline.common import (
     package_versions,
     restore_rng,
 )
-from socnav_mj.pipeline.run_folder import CsvLog, RunFolder, StopSignals, resume_hint
+from socnav_mj.pipeline.run_folder import CsvLog, RunFolder, StopSignals, stopped_exit
 
 CHECKPOINT_FORMAT = "socnav_mj.adapt"
 CHECKPOINT_VERSION = 1
@@ -758,12 +758,9 @@ def cmd_adapt(args: argparse.Namespace) -> int:
     )
     result = adapt(settings, args.seeds, args.out, resume=args.resume,
                    progress=not args.no_progress, window=args.window)
-    if result.get("stopped_by_signal"):  # checkpointed but unfinished: not a success for scripts
-        print(f"socnav-mj adapt: stopped by signal {result['stopped_by_signal']}; checkpoint "
-              f"written. {resume_hint(_adapt_command(args))}", file=sys.stderr)
-        if args.json:
-            print(json.dumps(result))
-        return 128 + int(result["stopped_by_signal"])
+    stopped = stopped_exit("adapt", result, "; checkpoint written", _adapt_command(args), args.json)
+    if stopped is not None:
+        return stopped
     if args.json:
         print(json.dumps(result))
     else:

@@ -68,7 +68,7 @@ from socnav_mj.pipeline.run_folder import (
     RunFolder,
     StopSignals,
     identity_diffs,
-    resume_hint,
+    stopped_exit,
 )
 
 try:
@@ -806,13 +806,11 @@ def cmd_collect(args: Any) -> int:
         command += ["--num-pedestrians", str(args.num_pedestrians)]
     result = collect(experts, args.out, spec, progress=not args.no_progress, resume=args.resume,
                      force=args.force, command=command)  # fmt: skip
-    if result.get("stopped_by_signal"):  # shards written are kept: --resume continues from them
-        print(f"socnav-mj collect: stopped by signal {result['stopped_by_signal']} after "
-              f"{result['shards_done']}/{result['shards']} shards. {resume_hint(command)}",
-              file=sys.stderr)
-        if args.json:
-            print(json.dumps(result))
-        return 128 + int(result["stopped_by_signal"])
+    stopped = stopped_exit("collect", result,  # shards written are kept: --resume continues
+                           f" after {result.get('shards_done')}/{result.get('shards')} shards",
+                           command, args.json)
+    if stopped is not None:
+        return stopped
     if args.json:
         print(json.dumps(result))
     else:

@@ -70,7 +70,13 @@ from socnav_mj.pipeline.common import (
     device_arg,
     package_versions,
 )
-from socnav_mj.pipeline.run_folder import RunFolder, StopSignals, identity_diffs, resume_hint
+from socnav_mj.pipeline.run_folder import (
+    RunFolder,
+    StopSignals,
+    identity_diffs,
+    resume_hint,
+    stopped_exit,
+)
 from socnav_mj.policies.base import make_encoder
 
 try:
@@ -604,12 +610,10 @@ def cmd_distill(args: Any) -> int:
     result = distill(args.data, args.out, spec, resume=args.resume,
                      progress=not args.no_progress, command=command, stop_after=args.stop_after,
                      checkpoint_minutes=args.checkpoint_minutes, device=args.device)  # fmt: skip
-    if result.get("stopped_by_signal"):  # checkpointed but unfinished: not a success for scripts
-        print(f"socnav-mj distill: stopped by signal {result['stopped_by_signal']} at step "
-              f"{result['step']}; checkpoint written. {resume_hint(command)}", file=sys.stderr)
-        if args.json:
-            print(json.dumps(result))
-        return 128 + int(result["stopped_by_signal"])
+    stopped = stopped_exit("distill", result, f" at step {result.get('step')}; checkpoint written",
+                           command, args.json)
+    if stopped is not None:
+        return stopped
     if args.json:
         print(json.dumps(result))
     elif result["complete"]:

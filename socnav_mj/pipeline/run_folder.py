@@ -29,6 +29,7 @@ import json
 import os
 import shlex
 import signal
+import sys
 import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -87,6 +88,21 @@ def resume_hint(command: Sequence[str], flag: str | None = "--resume") -> str:
     if flag is not None and flag not in cmd:
         cmd.append(flag)
     return f"to continue this run: {shlex.join(cmd)}"
+
+
+def stopped_exit(tool: str, result: Mapping[str, Any], where: str, command: Sequence[str],
+                 as_json: bool, flag: str | None = "--resume") -> int | None:
+    """A run that a signal stopped after checkpointing: say where it stopped and how to continue
+    (stderr), print its result if `as_json`, and give the exit status 128 + signal, since an
+    unfinished run is not a success for scripts. None when the run finished."""
+    signum = result.get("stopped_by_signal")
+    if not signum:
+        return None
+    print(f"socnav-mj {tool}: stopped by signal {signum}{where}. {resume_hint(command, flag)}",
+          file=sys.stderr)
+    if as_json:
+        print(json.dumps(result))
+    return 128 + int(signum)
 
 
 class StopSignals:

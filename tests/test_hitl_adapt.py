@@ -190,3 +190,16 @@ def test_a_fresh_start_into_a_run_is_refused_before_anything_is_written(files, r
     with pytest.raises(RunDirError, match="already holds a run"):
         run(files, reference["dsrl"].parent, "dsrl", "--set", "learning_starts=11")
     assert record.read_text() == before
+
+
+def test_device_is_checked_by_the_parser_and_kept_in_the_resume_command(files, tmp_path: Path,
+                                                                         capsys) -> None:
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(argv(files, tmp_path / "x", "dsrl", "--device", "gpu"))
+    assert "--device" in capsys.readouterr().err
+    args = build_parser().parse_args(argv(files, tmp_path / "x", "dsrl", "--device", "cpu"))
+    assert args.device == "cpu"
+    cmd = hitl_cli._command_line(args)
+    assert cmd[cmd.index("--device") + 1] == "cpu"
+    plain = build_parser().parse_args(argv(files, tmp_path / "x", "dsrl"))
+    assert plain.device is None and "--device" not in hitl_cli._command_line(plain)

@@ -260,6 +260,7 @@ def _command_line(args: argparse.Namespace) -> list[str]:
         cmd += ["--wall-clock"] * args.wall_clock + [x for p in args.peer for x in ("--peer", p)]
     cmd += [x for o in args.set for x in ("--set", o)]
     cmd += ["--traj-window", str(args.traj_window), "--threads", str(args.threads)]
+    cmd += ["--device", args.device] * (args.device is not None)
     cmd += ["--max-faults", str(args.max_faults)] * (args.max_faults > 0)
     return cmd + ["--record"] * args.record
 
@@ -277,7 +278,7 @@ def run_adapt(args: argparse.Namespace, *, progress: bool = True) -> dict[str, A
         episodes=args.episodes or ex.episodes,
         update_schedule=args.update_schedule or ex.update_schedule, overrides=overrides,
         paired_base=True, traj_window=args.traj_window, checkpoint_minutes=1e9,
-        checkpoint_every=1, threads=args.threads)
+        checkpoint_every=1, threads=args.threads, device=args.device or "cpu")
     settings.method_config()  # a bad method, --set or TOML: fail before any link or folder
     window = args.window or ex.window
     out = Path(args.out)
@@ -385,6 +386,13 @@ def _resume_hint(args: argparse.Namespace) -> str:
     return resume_hint(_command_line(args))
 
 
+def _device_arg(text: str) -> str:
+    """`--device`, checked as every training command checks it (imports torch only when given)."""
+    from socnav_mj.pipeline.common import device_arg
+
+    return device_arg(text)
+
+
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add `hitl` (standin, adapt) to the `socnav-mj` command line."""
     p = subparsers.add_parser("hitl", help="hardware in the loop: stand-in base, adaptation on a base",
@@ -434,6 +442,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     ad.add_argument("--traj-window", type=nonneg_int, default=100,
                     help="record trajectories (adapted and base) of the last N episodes")
     ad.add_argument("--threads", type=positive_int, default=1, help="torch threads (1: reproducible)")
+    ad.add_argument("--device", type=_device_arg, default=None, metavar="cpu|cuda|cuda:N|auto",
+                    help="where the agent and the base compute, as for `socnav-mj adapt` (default "
+                         "cpu); the link, the env and the crowd stay on the CPU")
     ad.add_argument("--max-faults", type=nonneg_int, default=0,
                     help="resume automatically after up to N faults (signals always stop); for "
                          "the stand-in: a real base should be looked at after a fault (default 0)")

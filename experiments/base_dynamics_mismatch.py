@@ -18,6 +18,10 @@ row wins and the other loses (p < 0.05). experiments/dynamics_mismatch.py measur
 robots (ORCA, straight line) the same way.
 
     python experiments/base_dynamics_mismatch.py [--episodes 100] [--profiles nominal heavy_payload ...]
+    python experiments/base_dynamics_mismatch.py --noise-box 1 --seeds 2150:2200 --out results/mismatch/x.json
+
+`--noise-box` plays the base with DSRL's starting noise instead of N(0, I) (the control for how much of
+an adapted run's gain the bounded noise alone gives); `--seeds` evaluates an adaptation run's own cases.
 
 Rows already in the output JSON (same base, seeds) are kept, so a rerun with more --profiles or
 --tasks only runs the new ones. Writes results/mismatch/base_profiles.json and .md.
@@ -35,13 +39,34 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from socnav_mj.eval import evaluate_on_seeds, suite_seeds
+from socnav_mj.eval import evaluate_on_seeds, parse_seeds, suite_seeds
 from socnav_mj.policies.base import DEFAULT_BASE, load_base_policy
 from socnav_mj.robots.dynamics import load_profile, parse_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 PROFILES = ["nominal", "heavy_payload", "low_friction", "derated_motors", "actuation_latency", "hitl_base"]
 TASKS = ["Circle15", "Corridor5"]
+DEFAULT_OUT = "results/mismatch/base_profiles.json"
+
+
+class BoxedNoise:
+    """The base with w = b tanh(N(0, I)) instead of N(0, I): the distribution DSRL's noise actor
+    starts from (noise_bound b, init_log_std "auto" = -log b, so u ~ N(~0, 1/b^2) and w = b tanh(u)
+    for b = 1). Evaluating it tells how much of a recovery the box alone gives, before any learning.
+    Its `generator` is the base's, so `evaluate_on_seeds` re-seeds it per episode as for the base."""
+
+    name = "base_boxed"
+
+    def __init__(self, base, bound: float) -> None:
+        self.base, self.bound = base, bound
+        self.generator = base.generator
+
+    def reset(self) -> None:
+        self.base.reset()
+
+    def act(self, obs):
+        u = torch.randn(1, self.base.action_dim, generator=self.generator) / self.bound
+        return self.base.act(obs, noise=(self.bound * torch.tanh(u)).numpy()[0])
 
 
 def changes_task(profile: str) -> bool:
@@ -113,10 +138,13 @@ def fmt(v, digits: int = 3) -> str:
 
 def markdown(result: dict) -> str:
     s = result["seeds"]
+    b = result.get("noise_box")
+    noise = "w ~ N(0, I)" if b is None else f"w = {b:g} tanh(u), u ~ N(0, I / {b:g}^2) (DSRL's starting noise)"
     lines = [
-        f"# The base on the mecanum rover under each dynamics profile ({result['episodes']} test seeds "
-        f"{s[0]}..{s[1]})", "",
-        f"Base `{result['base']}` (checksum `{result['base_checksum'][:12]}`), w ~ N(0, I) re-seeded per "
+        f"# The base on the mecanum rover under each dynamics profile ({result['episodes']} "
+        f"{'test seeds ' + str(s[0]) + '..' + str(s[1]) if not result.get('seed_spec') else 'seeds ' + ' '.join(result['seed_spec'])})",
+        "",
+        f"Base `{result['base']}` (checksum `{result['base_checksum'][:12]}`), {noise} re-seeded per "
         "episode from its case seed: every row drives the same cases with the same noise.", "",
         f"`{result['command']}`", "",
         "± is one standard error (binomial for rates, of the mean for navigation time). Δ success is against "
@@ -157,37 +185,41 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--base", type=Path, default=DEFAULT_BASE)
     ap.add_argument("--episodes", type=int, default=100, help="first N test seeds")
+    ap.add_argument("--seeds", nargs="+", default=None, metavar="SPEC",
+                    help="case seeds instead of the test suite (e.g. an adaptation run's 2000:2200)")
     ap.add_argument("--tasks", nargs="+", default=TASKS)
     ap.add_argument("--profiles", nargs="+", default=PROFILES, help='profiles; "a+b" composes two')
-    ap.add_argument("--out", type=Path, default=ROOT / "results" / "mismatch" / "base_profiles.json")
+    ap.add_argument("--out", type=Path, default=ROOT / DEFAULT_OUT)
+    ap.add_argument("--noise-box", type=float, default=None, metavar="B",
+                    help="play the base with w = B tanh(N(0, I / B^2)) (DSRL's starting noise) instead of N(0, I)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     profiles = ["nominal"] + [p for p in args.profiles if p != "nominal"]
-    seeds = list(suite_seeds("test", args.episodes))
+    seeds = list(parse_seeds(args.seeds) if args.seeds else suite_seeds("test", args.episodes))
     base = load_base_policy(args.base)
     checksum = base.checksum()
+    policy = base if args.noise_box is None else BoxedNoise(base, args.noise_box)
     rel_base = os.path.relpath(args.base, ROOT) if Path(args.base).is_absolute() else str(args.base)
 
     done: dict[tuple[str, str], dict] = {}
     if args.out.is_file():
         old = json.loads(args.out.read_text())
-        if old.get("base_checksum") == checksum and old.get("seeds") == [seeds[0], seeds[-1]]:
+        same = old.get("noise_box") == args.noise_box and old.get("seed_spec") == args.seeds
+        same = same and old.get("seeds") == [seeds[0], seeds[-1]]
+        if old.get("base_checksum") == checksum and same:
             done = {(r["task"], r["profile"]): r for r in old["rows"]}
-    rows = []
     for task in args.tasks:
         for profile in profiles:
             row = done.get((task, profile))
             if row is None:
-                row = evaluate_row(task, profile, base, seeds, not args.no_progress)
+                row = evaluate_row(task, profile, policy, seeds, not args.no_progress)
                 done[(task, profile)] = row
-            rows.append(row)
             print(f"{task:>10} {profile:<34} success={row['success_rate']:.3f}±{row['success_se']:.3f} "
                   f"collision={row['collision_rate']:.3f} timeout={row['timeout_rate']:.3f} "
                   f"nav={fmt(row['nav_time'], 2)} ({row['wall_s']} s)", flush=True)  # fmt: skip
-            kept = [r for key, r in done.items() if key[0] not in args.tasks]  # other tasks' rows stay
-            write(args, seeds, rel_base, checksum, kept + rows)
+            write(args, seeds, rel_base, checksum, list(done.values()))  # earlier runs' rows stay
     assert base.checksum() == checksum, "the base's weights changed during evaluation"
     print(f"wrote {args.out} and {args.out.with_suffix('.md')}")
 
@@ -200,7 +232,10 @@ def largest_loss(rows: list[dict]) -> dict | None:
 
 
 def write(args, seeds: list[int], base: str, checksum: str, rows: list[dict]) -> None:
-    """The JSON and markdown for the rows so far (written after each row: a stopped run resumes)."""
+    """The JSON and markdown for the rows so far (written after each row: a stopped run resumes),
+    grouped by task in the order the tasks first appear."""
+    tasks_first = list(dict.fromkeys(r["task"] for r in rows))
+    rows = sorted(rows, key=lambda r: tasks_first.index(r["task"]))
     nominal = {r["task"]: r for r in rows if r["profile"] == "nominal"}
     for r in rows:
         r["changes_task"] = changes_task(r["profile"])
@@ -210,11 +245,15 @@ def write(args, seeds: list[int], base: str, checksum: str, rows: list[dict]) ->
     pick = largest_loss([r for r in compared if not r["changes_task"]])
     profiles = " ".join(dict.fromkeys(r["profile"] for r in rows))
     tasks = " ".join(dict.fromkeys(r["task"] for r in rows))
+    out = os.path.relpath(args.out.resolve(), ROOT)
     result = {
         "base": base, "base_checksum": checksum, "robot": "mecanum", "episodes": len(seeds),
+        "noise_box": args.noise_box, "seed_spec": args.seeds,
         "seeds": [seeds[0], seeds[-1]],
-        "command": f"python experiments/base_dynamics_mismatch.py --episodes {len(seeds)} --tasks {tasks} "
-        f"--profiles {profiles}",
+        "command": "python experiments/base_dynamics_mismatch.py "
+        + (f"--episodes {len(seeds)}" if args.seeds is None else f"--seeds {' '.join(args.seeds)}")
+        + f" --tasks {tasks} --profiles {profiles}"
+        + ("" if args.noise_box is None else f" --noise-box {args.noise_box:g}") + ("" if out == DEFAULT_OUT else f" --out {out}"),
         "significance": "loss when delta < -2 sqrt(p0(1-p0)/n + p1(1-p1)/n); paired: exact McNemar",
         "largest_loss": worst, "pick": pick,
         "rows": rows,

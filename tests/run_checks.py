@@ -15,23 +15,30 @@ from socnav_mj.pipeline.common import load_checkpoint
 TIMING = {"env_s", "act_s", "update_s", "wall_s"}
 
 
-def agent_tensors(run_dir: Path) -> dict[str, torch.Tensor]:
-    """Every tensor of the final checkpoint's agent, optimiser and replay states, flattened by path."""
+def checkpoint_leaves(run_dir: Path, parts: tuple[str, ...] = ("agent", "replay"),
+                      tensors_only: bool = True) -> dict[str, object]:
+    """The leaves of the final checkpoint's `parts`, flattened by path: its tensors, or with
+    `tensors_only=False` every value (counts, RNG states, timers as well)."""
     state = load_checkpoint(run_dir / "checkpoint.pt", adapt_mod.CHECKPOINT_FORMAT)
-    out: dict[str, torch.Tensor] = {}
+    out: dict[str, object] = {}
 
     def walk(prefix: str, obj: object) -> None:
-        if isinstance(obj, torch.Tensor):
-            out[prefix] = obj
-        elif isinstance(obj, dict):
+        if isinstance(obj, dict):
             for k, v in obj.items():
                 walk(f"{prefix}/{k}", v)
         elif isinstance(obj, (list, tuple)):
             for i, v in enumerate(obj):
                 walk(f"{prefix}/{i}", v)
+        elif isinstance(obj, torch.Tensor) or not tensors_only:
+            out[prefix] = obj
 
-    walk("", {k: state[k] for k in ("agent", "replay")})
+    walk("", {k: state[k] for k in parts})
     return out
+
+
+def agent_tensors(run_dir: Path) -> dict[str, torch.Tensor]:
+    """Every tensor of the final checkpoint's agent, optimiser and replay states, flattened by path."""
+    return checkpoint_leaves(run_dir)  # type: ignore[return-value]
 
 
 def rows(path: Path) -> list[dict[str, str]]:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from run_checks import rows
+from run_checks import checkpoint_leaves, rows
 
 from socnav_mj.algos.dsrl import DSRLConfig
 from socnav_mj.algos.policy_decorator import (
@@ -119,25 +119,6 @@ def settings(method: str, episodes: int = 6) -> AdaptSettings:
                          episodes=episodes, overrides=ov, checkpoint_every=2, traj_window=2)
 
 
-def state_tensors(run_dir: Path) -> dict[str, object]:
-    """Every tensor (and number) of the final checkpoint's agent and replay, flattened by path."""
-    state = load_checkpoint(run_dir / "checkpoint.pt", adapt_mod.CHECKPOINT_FORMAT)
-    out: dict[str, object] = {}
-
-    def walk(prefix: str, obj: object) -> None:
-        if isinstance(obj, dict):
-            for k, v in obj.items():
-                walk(f"{prefix}/{k}", v)
-        elif isinstance(obj, (list, tuple)):
-            for i, v in enumerate(obj):
-                walk(f"{prefix}/{i}", v)
-        else:
-            out[prefix] = obj
-
-    walk("", {k: state[k] for k in ("agent", "replay", "loop")})
-    return out
-
-
 @pytest.mark.parametrize("method", sorted(AGENTS))
 def test_crash_and_resume_is_bit_identical_and_the_base_stays_bit_identical(method: str,
                                                                           tmp_path: Path) -> None:
@@ -151,7 +132,7 @@ def test_crash_and_resume_is_bit_identical_and_the_base_stays_bit_identical(meth
     with pytest.raises(adapt_mod._SimulatedCrash):  # dies after episode 5; last checkpoint at 4
         adapt_seed(settings(method), 0, d, progress=False, base=tiny_base(), crash_after=5)
     adapt_seed(settings(method), 0, d, resume=True, progress=False, base=tiny_base())
-    ta, tb = state_tensors(ref), state_tensors(d)
+    ta, tb = (checkpoint_leaves(r, ("agent", "replay", "loop"), tensors_only=False) for r in (ref, d))
     assert ta.keys() == tb.keys()
     for k in (k for k in ta if "/timers/" not in k):  # wall-clock timers aside
         same = torch.equal(ta[k], tb[k]) if isinstance(ta[k], torch.Tensor) else ta[k] == tb[k]

@@ -24,6 +24,10 @@ def _series(analysis: dict, metric: str) -> list[float]:
     return [v for v in analysis["diff"][metric]["mean"] if v is not None]
 
 
+def _mean(xs: list[float]) -> float:
+    return sum(xs) / len(xs) if xs else float("nan")
+
+
 def findings(summary: dict) -> list[dict]:
     analyses = summary["analyses"]
     dsrl, pd = analyses.get("dsrl", {}), analyses.get("policy_decorator", {})
@@ -45,10 +49,9 @@ def findings(summary: dict) -> list[dict]:
                          "held": min(ps) < min(min(ds), SUCCESS_MARGIN),
                          "pd_worst_success_pt": round(100 * min(ps), 1),
                          "dsrl_worst_success_pt": round(100 * min(ds), 1)})
-        mean = lambda xs: sum(xs) / len(xs) if xs else float("nan")  # noqa: E731
         rows.append({"task": task, "finding": "Policy Decorator is slower than DSRL",
-                     "held": mean(pn) > mean(dn), "pd_mean_nav_time_s": round(mean(pn), 2),
-                     "dsrl_mean_nav_time_s": round(mean(dn), 2)})
+                     "held": _mean(pn) > _mean(dn), "pd_mean_nav_time_s": round(_mean(pn), 2),
+                     "dsrl_mean_nav_time_s": round(_mean(dn), 2)})
     return rows
 
 

@@ -14,6 +14,9 @@
 # episode, which is rerun (`--max-faults`). The stand-in serves the runs one after another: every episode
 # starts with the robot driving itself back to the start pose, as on a real base. Logs are copied to
 # OUT/logs/<task>/<method>_seed_0[_base]_episodes.csv and analysed by experiments/compare_from_logs.py.
+# Runs go side by side when each pipeline has its own stand-in on its own DDS domain, e.g.
+#   METHODS=dsrl DOMAIN=42 bash experiments/hitl_experiment.sh &
+#   METHODS=policy_decorator DOMAIN=43 bash experiments/hitl_experiment.sh &
 # Cost on one free core per process: 500 episode pairs are ~1 h of link time at x10, plus the updates.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -63,11 +66,12 @@ case "${1:-run}" in
 esac
 
 mkdir -p "$ROOT"
-"$PY" -m socnav_mj.cli hitl standin --time-scale "$SCALE" --domain-id "$DOMAIN" > "$ROOT/standin.log" 2>&1 &
+STANDIN_LOG="$ROOT/standin_domain_$DOMAIN.log"
+"$PY" -m socnav_mj.cli hitl standin --time-scale "$SCALE" --domain-id "$DOMAIN" > "$STANDIN_LOG" 2>&1 &
 STANDIN=$!
 trap 'kill -INT $STANDIN 2>/dev/null; wait $STANDIN 2>/dev/null || true' EXIT
-for _ in $(seq 100); do grep -q ready "$ROOT/standin.log" && break; sleep 0.2; done
-grep -q ready "$ROOT/standin.log" || { cat "$ROOT/standin.log"; echo "the stand-in did not start" >&2; exit 1; }
+for _ in $(seq 100); do grep -q ready "$STANDIN_LOG" && break; sleep 0.2; done
+grep -q ready "$STANDIN_LOG" || { cat "$STANDIN_LOG"; echo "the stand-in did not start" >&2; exit 1; }
 
 for t in $TASKS; do for m in $METHODS; do
   run="$ROOT/$m/$t"

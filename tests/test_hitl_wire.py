@@ -113,6 +113,33 @@ def test_cdr_bytes_equal_rosbags(store, name):
     assert bytes(ts.serialize_cdr(back, M.ROS_TYPES[type(msg)])) == ours
 
 
+@pytest.mark.parametrize("frame", ["", "o", "od", "odm", "odom", "odom_", "map/odom", "ödom"])
+def test_direct_odometry_and_clock_codecs_equal_the_generic_one(frame):
+    """Odometry_ and Clock_ pack their CDR directly (the 50 / 100 Hz hot path); every string length
+    mod 8 (so every padding before the doubles), UTF-8, both directions, against Cyclone's own
+    generic codec; the fallbacks (big-endian, XCDR2, malformed bytes) go to the generic one."""
+    from cyclonedds.idl._support import Endianness
+
+    for child in ("", "b", "base_link", "base_link_x"):
+        odom = samples()["Odometry_"]
+        odom.header.frame_id, odom.child_frame_id = frame, child
+        direct, generic = odom.serialize(), odom.__idl__.serialize(odom)
+        assert direct == generic, (frame, child)
+        assert M.Odometry_.deserialize(direct) == odom.__idl__.deserialize(generic) == odom
+    big = odom.serialize(endianness=Endianness.Big)
+    assert big[:4] == b"\x00\x00\x00\x00" and M.Odometry_.deserialize(big) == odom
+    v2 = odom.serialize(use_version_2=True)
+    assert v2 != direct and M.Odometry_.deserialize(v2) == odom
+    with pytest.raises(Exception):  # noqa: B017 - truncated: the generic codec's own error
+        M.Odometry_.deserialize(direct[:40])
+    clock = M.Clock_(M.time_msg(98.76))
+    assert clock.serialize() == clock.__idl__.serialize(clock)
+    assert M.Clock_.deserialize(clock.serialize()) == clock
+    assert M.Clock_.deserialize(clock.serialize(endianness=Endianness.Big)) == clock
+    with pytest.raises(Exception):  # noqa: B017 - out of the int32 range: the generic error
+        M.Clock_(M.Time_(sec=2**31)).serialize()
+
+
 def test_a_wrong_layout_is_caught(store):
     """The comparison can fail: the same Odometry with `child_frame_id` moved is other bytes."""
     _, ts = store

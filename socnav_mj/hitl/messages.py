@@ -15,6 +15,8 @@ the link's clock in seconds maps to `builtin_interfaces/Time` through integer na
 # no `from __future__ import annotations`: Cyclone DDS resolves the field annotations at runtime
 import json
 import math
+import struct
+import sys
 from dataclasses import dataclass, field
 
 try:
@@ -41,6 +43,64 @@ def check_distro(distro: str) -> str:
 
 def _zeros36() -> list[float]:
     return [0.0] * 36
+
+
+# --- direct CDR for the two messages on the hot path (the 50 Hz odometry and the 100 Hz clock) ----
+#: the encapsulation header of plain CDR (XCDR1), little-endian: what ROS 2 nodes write on x86 and ARM
+_CDR_LE = b"\x00\x01\x00\x00"
+_TIME = struct.Struct("<iI")
+_U32 = struct.Struct("<I")
+_DOUBLES = struct.Struct("<85d")  # pose 3 + 4, covariance 36, twist 3 + 3, covariance 36
+
+
+def _fast(buffer, endianness, use_version_2) -> bool:
+    """Whether a serialize call asks for what the direct codecs write (XCDR1, little-endian, fresh)."""
+    return (buffer is None and not use_version_2
+            and (endianness is None or endianness.name == "Little") and sys.byteorder == "little")
+
+
+def _cdr_string(text: str, offset: int) -> tuple[bytes, int]:
+    """A CDR string (uint32 length with NUL, UTF-8, NUL) aligned to 4 at `offset` of the body."""
+    raw = text.encode("utf-8")
+    pad = -offset % 4
+    out = b"\x00" * pad + _U32.pack(len(raw) + 1) + raw + b"\x00"
+    return out, offset + len(out)
+
+
+def _odometry_bytes(msg) -> bytes:
+    frame, end = _cdr_string(msg.header.frame_id, 8)
+    child, end = _cdr_string(msg.child_frame_id, end)
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    v, w = msg.twist.twist.linear, msg.twist.twist.angular
+    pose_cov, twist_cov = msg.pose.covariance, msg.twist.covariance
+    if len(pose_cov) != 36 or len(twist_cov) != 36:
+        raise ValueError("covariance arrays hold 36 values")
+    doubles = _DOUBLES.pack(p.x, p.y, p.z, q.x, q.y, q.z, q.w, *pose_cov,
+                            v.x, v.y, v.z, w.x, w.y, w.z, *twist_cov)
+    stamp = msg.header.stamp
+    return b"".join((_CDR_LE, _TIME.pack(stamp.sec, stamp.nanosec), frame, child,
+                     b"\x00" * (-end % 8), doubles))
+
+
+def _read_cdr_string(data: bytes, offset: int) -> tuple[str, int]:
+    """(text, body offset after it) of the CDR string at body `offset` (data includes the header)."""
+    offset += -offset % 4
+    (size,) = _U32.unpack_from(data, 4 + offset)
+    start = 4 + offset + 4
+    if size < 1 or start + size > len(data) or data[start + size - 1] != 0:
+        raise ValueError("malformed CDR string")
+    return data[start:start + size - 1].decode("utf-8"), offset + 4 + size
+
+
+def _odometry_from_bytes(cls, data: bytes):
+    sec, nanosec = _TIME.unpack_from(data, 4)
+    frame, end = _read_cdr_string(data, 8)
+    child, end = _read_cdr_string(data, end)
+    d = _DOUBLES.unpack_from(data, 4 + end + (-end % 8))
+    return cls(header=Header_(Time_(sec, nanosec), frame), child_frame_id=child,
+               pose=PoseWithCovariance_(Pose_(Point_(*d[0:3]), Quaternion_(*d[3:7])), list(d[7:43])),
+               twist=TwistWithCovariance_(Twist_(Vector3_(*d[43:46]), Vector3_(*d[46:49])),
+                                          list(d[49:85])))
 
 
 # --- builtin_interfaces, std_msgs --------------------------------------------------------------
@@ -80,6 +140,22 @@ class String_(IdlStruct, typename="std_msgs::msg::dds_::String_"):
 @dataclass
 class Clock_(IdlStruct, typename="rosgraph_msgs::msg::dds_::Clock_"):
     clock: Time_ = field(default_factory=Time_)
+
+    # the stand-in publishes 100 of these per link second: a fixed 12-byte layout, packed directly
+    def serialize(self, buffer=None, endianness=None, use_version_2=None) -> bytes:
+        if _fast(buffer, endianness, use_version_2):
+            try:
+                return _CDR_LE + _TIME.pack(self.clock.sec, self.clock.nanosec)
+            except (struct.error, TypeError, AttributeError):
+                pass  # out of range or mistyped: the generic path raises its own error
+        return super().serialize(buffer=buffer, endianness=endianness, use_version_2=use_version_2)
+
+    @classmethod
+    def deserialize(cls, data, has_header=True, use_version_2=None):
+        if has_header and use_version_2 is None and bytes(data[:4]) == _CDR_LE and len(data) >= 12:
+            sec, nanosec = _TIME.unpack_from(data, 4)
+            return cls(Time_(sec, nanosec))
+        return super().deserialize(data, has_header=has_header, use_version_2=use_version_2)
 
 
 # --- geometry_msgs, nav_msgs -------------------------------------------------------------------
@@ -137,6 +213,26 @@ class Odometry_(IdlStruct, typename="nav_msgs::msg::dds_::Odometry_"):
     child_frame_id: str = ""
     pose: PoseWithCovariance_ = field(default_factory=PoseWithCovariance_)
     twist: TwistWithCovariance_ = field(default_factory=TwistWithCovariance_)
+
+    # 50 Hz per link second each way (the stand-in writes, the learner reads): Cyclone's generic
+    # Python codec takes ~0.3 ms a message; this one packs the same bytes in one struct call
+    # (two strings, then 85 doubles on an 8-byte boundary); tests/test_hitl_wire.py compares them.
+    def serialize(self, buffer=None, endianness=None, use_version_2=None) -> bytes:
+        if _fast(buffer, endianness, use_version_2):
+            try:
+                return _odometry_bytes(self)
+            except (struct.error, TypeError, AttributeError, ValueError):
+                pass  # out of range or mistyped: the generic path raises its own error
+        return super().serialize(buffer=buffer, endianness=endianness, use_version_2=use_version_2)
+
+    @classmethod
+    def deserialize(cls, data, has_header=True, use_version_2=None):
+        if has_header and use_version_2 is None and bytes(data[:4]) == _CDR_LE:
+            try:
+                return _odometry_from_bytes(cls, bytes(data))
+            except (struct.error, UnicodeDecodeError, ValueError):
+                pass  # truncated or malformed: the generic path raises its own error
+        return super().deserialize(data, has_header=has_header, use_version_2=use_version_2)
 
 
 # --- sensor_msgs and visualization_msgs (Marker's nested types) --------------------------------

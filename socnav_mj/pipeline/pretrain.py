@@ -73,7 +73,7 @@ from socnav_mj.pipeline.common import (
     package_versions,
     restore_rng,
 )
-from socnav_mj.pipeline.run_folder import RunFolder, StopSignals, check_identity, resume_hint
+from socnav_mj.pipeline.run_folder import RunFolder, StopSignals, check_identity, stopped_exit
 
 CKPT_FORMAT = "socnav_mj.pretrain.checkpoint/1"
 EXPERT_FORMAT = "socnav_mj.expert/1"
@@ -756,6 +756,11 @@ def cmd_pretrain(args: Any) -> int:
     command += ["--resume"] * bool(args.resume)
     result = train(spec, args.out, resume=args.resume, progress=not args.no_progress,
                    command=command)  # fmt: skip
+    stopped = stopped_exit("pretrain", result,  # checkpointed but unfinished: not a success
+                           f" at env step {result.get('env_steps')}; checkpoint written", command,
+                           args.json)
+    if stopped is not None:
+        return stopped
     if args.json:
         print(json.dumps(result))
     else:
@@ -765,7 +770,4 @@ def cmd_pretrain(args: Any) -> int:
               f"{result['episodes']} episodes, {result['updates']} updates in "
               f"{result['wall_s']:.0f} s; val success "
               f"{'-' if succ is None else f'{succ:.3f}'} -> {args.out}")
-    if result.get("stopped_by_signal"):  # checkpointed but unfinished: not a success for scripts
-        print(f"socnav-mj pretrain: {resume_hint(command)}", file=sys.stderr)
-        return 128 + int(result["stopped_by_signal"])
     return 0

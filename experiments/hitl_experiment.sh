@@ -36,22 +36,24 @@ episodes_done() {  # run folder -> training episodes logged
   [[ -f $f ]] && echo $(( $(wc -l < "$f") - 1 )) || echo 0
 }
 
-analyse() {
-  local src=() n
+analyse() {  # the tasks on which every method has a window's worth, over their common budget
+  local src=() n t m task_min done_min=""
   for t in $TASKS; do
+    task_min=$(for m in $METHODS; do episodes_done "$ROOT/$m/$t"; done | sort -n | head -1)
+    if [[ $task_min -lt $WINDOW ]]; then
+      echo "analyse: $t left out ($task_min episodes in its shortest run, fewer than a window of $WINDOW)"
+      continue
+    fi
+    [[ -z $done_min || $task_min -lt $done_min ]] && done_min=$task_min
     mkdir -p "$OUT/logs/$t"
     for m in $METHODS; do
-      n=$(episodes_done "$ROOT/$m/$t")
-      [[ $n -gt 0 ]] || continue
       cp "$ROOT/$m/$t/seed_0/episodes.csv" "$OUT/logs/$t/${m}_seed_0_episodes.csv"
       cp "$ROOT/$m/$t/seed_0/base_episodes.csv" "$OUT/logs/$t/${m}_seed_0_base_episodes.csv"
       cp "$ROOT/$m/$t/seed_0/link_timing.json" "$OUT/logs/$t/${m}_seed_0_link_timing.json" 2>/dev/null || true
       src+=(--source "$m/$t:0=$OUT/logs/$t/${m}_")
     done
   done
-  local done_min
-  done_min=$(for t in $TASKS; do for m in $METHODS; do episodes_done "$ROOT/$m/$t"; done; done | sort -n | head -1)
-  [[ $done_min -gt 0 ]] || { echo "no finished episodes in $ROOT yet"; return 0; }
+  [[ -n $done_min ]] || { echo "analyse: no task has a window of $WINDOW episodes for every method yet"; return 1; }
   "$PY" experiments/compare_from_logs.py --figure real_compare --seeds 0 --window "$WINDOW" \
     --episodes "$(( done_min < EPISODES ? done_min : EPISODES ))" --out "$OUT" "${src[@]}"
 }
@@ -60,7 +62,7 @@ case "${1:-run}" in
   status)
     for t in $TASKS; do for m in $METHODS; do echo "$m $t: $(episodes_done "$ROOT/$m/$t")/$EPISODES"; done; done
     exit 0 ;;
-  analyse) analyse; "$PY" experiments/hitl_findings.py "$OUT"; exit 0 ;;
+  analyse) analyse && "$PY" experiments/hitl_findings.py "$OUT"; exit $? ;;
   run) ;;
   *) echo "usage: $0 [run|status|analyse]" >&2; exit 2 ;;
 esac
@@ -81,5 +83,4 @@ for t in $TASKS; do for m in $METHODS; do
   "$PY" -m socnav_mj.cli hitl adapt --link dds --domain-id "$DOMAIN" --method "$m" --task "$t" \
     --episodes "$EPISODES" --seeds 0 --out "$run" --max-faults 50 --no-progress "${resume[@]}"
 done; done
-analyse
-"$PY" experiments/hitl_findings.py "$OUT"
+analyse && "$PY" experiments/hitl_findings.py "$OUT"

@@ -57,6 +57,10 @@ def findings(summary: dict) -> list[dict]:
 
 def main(argv: list[str]) -> int:
     out = Path(argv[0] if argv else "results/hitl/real_compare")
+    if not (out / "summary.json").is_file():
+        print(f"hitl_findings: {out / 'summary.json'} does not exist: run "
+              "`bash experiments/hitl_experiment.sh analyse` first", file=sys.stderr)
+        return 2
     summary = json.loads((out / "summary.json").read_text())
     rows = findings(summary)
     (out / "findings.json").write_text(json.dumps({"episodes": summary["episodes"],

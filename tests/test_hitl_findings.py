@@ -41,3 +41,43 @@ def test_findings_follow_the_windows(tmp_path: Path) -> None:
     assert rows[(kl, "Policy Decorator is slower than DSRL")]["held"]
     assert not rows[(kr, "Policy Decorator is slower than DSRL")]["held"]
     assert "| Corridor5KeepRight-v0 | DSRL keeps the base's success | no |" in (tmp_path / "findings.md").read_text()
+
+
+def _run_folder(root: Path, method: str, task: str, episodes: int) -> None:
+    """A run folder of `hitl adapt`'s layout holding the first `episodes` rows of a committed
+    simulation log (the same CSV format: the protocol's)."""
+    logs = ROOT / "results" / "compare" / "sim_v0_200ep" / "logs" / "Corridor5KeepLeft-v0"
+    seed = root / method / task / "seed_0"
+    seed.mkdir(parents=True)
+    for name in ("episodes.csv", "base_episodes.csv"):
+        lines = (logs / f"policy_decorator_seed_0_{name}").read_text().splitlines()
+        (seed / name).write_text("\n".join(lines[: episodes + 1]) + "\n")
+
+
+def test_the_experiment_analyses_the_tasks_every_method_has_a_window_of(tmp_path: Path) -> None:
+    """`hitl_experiment.sh analyse` over partial runs: keep-left (60 and 55 episodes) is analysed
+    over 55, keep-right (a run still at 20) is left out rather than cutting keep-left to 20."""
+    import os
+    import subprocess
+    import sys
+
+    root, out = tmp_path / "runs", tmp_path / "out"
+    kl, kr = "Corridor5KeepLeft-v0", "Corridor5KeepRight-v0"
+    _run_folder(root, "dsrl", kl, 60)
+    _run_folder(root, "policy_decorator", kl, 55)
+    _run_folder(root, "dsrl", kr, 80)
+    _run_folder(root, "policy_decorator", kr, 20)
+    env = {**os.environ, "ROOT": str(root), "OUT": str(out), "PY": sys.executable}
+    done = subprocess.run(["bash", str(ROOT / "experiments" / "hitl_experiment.sh"), "analyse"],
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert f"{kr} left out (20 episodes" in done.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["episodes"] == 55 and summary["tasks"] == [kl]
+    assert (out / "real_compare.png").is_file() and (out / "findings.md").is_file()
+    # nothing analysable: a clear message and a failing status, no traceback
+    empty = subprocess.run(["bash", str(ROOT / "experiments" / "hitl_experiment.sh"), "analyse"],
+                           env={**env, "ROOT": str(tmp_path / "none"), "OUT": str(tmp_path / "o2")},
+                           capture_output=True, text=True, timeout=120)
+    assert empty.returncode != 0 and "no task has a window" in empty.stdout
+    assert "Traceback" not in empty.stderr

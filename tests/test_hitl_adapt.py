@@ -203,3 +203,19 @@ def test_device_is_checked_by_the_parser_and_kept_in_the_resume_command(files, t
     assert cmd[cmd.index("--device") + 1] == "cpu"
     plain = build_parser().parse_args(argv(files, tmp_path / "x", "dsrl"))
     assert plain.device is None and "--device" not in hitl_cli._command_line(plain)
+
+
+def test_a_live_view_changes_nothing_of_the_run(files, reference, tmp_path: Path, capsys) -> None:
+    """`--live 0` (any free port): the view is announced, the run is the uninterrupted reference's
+    episode for episode, and the flag is kept in the resume command; a bad address is a parse
+    error that names it."""
+    pytest.importorskip("foxglove")
+    run(files, tmp_path, "dsrl", "--live", "0")
+    assert "live view on ws://127.0.0.1:" in capsys.readouterr().err
+    assert_same_run(tmp_path / "seed_0", reference["dsrl"])
+    args = build_parser().parse_args(argv(files, tmp_path, "dsrl", "--live", "127.0.0.1:0"))
+    cmd = hitl_cli._command_line(args)
+    assert cmd[cmd.index("--live") + 1] == "127.0.0.1:0"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(argv(files, tmp_path, "dsrl", "--live", "localhost:port"))
+    assert "expected [HOST:]PORT" in capsys.readouterr().err

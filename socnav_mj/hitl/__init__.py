@@ -7,7 +7,8 @@
 - `env`: the HITL task (virtual crowd, robot state from odometry, safety) as a gymnasium env;
   `safety` the stops it makes, `area` the task frame in odom and the allowed floor, `settings`
   the values of baselines/hitl.toml.
-- `recording`: every episode in MCAP, for Foxglove, RViz2 or `ros2 bag play`.
+- `recording`: every episode in MCAP, for Foxglove, RViz2 or `ros2 bag play`; `live` the same
+  scene live in Foxglove over its WebSocket protocol (`hitl adapt --live`), without ROS.
 - `cli`: `socnav-mj hitl standin` and `socnav-mj hitl adapt` (docs/hitl.md).
 
 Everything here needs the `hitl` extra except `link`, the in-process base and the env on it.

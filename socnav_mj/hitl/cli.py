@@ -4,6 +4,7 @@
     socnav-mj hitl adapt --method dsrl|policy_decorator --task Corridor5KeepLeft
         [--episodes 500] [--update-schedule episode] [--window 50] [--seeds 0] --out runs/hitl_kl
         [--resume] [--link inprocess|dds] [--domain-id N] [--interface lo] [--record]
+        [--live [HOST:]PORT]
         [--base PATH] [--set key=value ...] [--settings FILE] [--json]
 
 `hitl adapt` is `socnav-mj adapt`'s loop (`socnav_mj.pipeline.adapt.adapt`) with an env factory
@@ -262,6 +263,7 @@ def _command_line(args: argparse.Namespace) -> list[str]:
     cmd += ["--traj-window", str(args.traj_window), "--threads", str(args.threads)]
     cmd += ["--device", args.device] * (args.device is not None)
     cmd += ["--max-faults", str(args.max_faults)] * (args.max_faults > 0)
+    cmd += ["--live", args.live] * (args.live is not None)
     return cmd + ["--record"] * args.record
 
 
@@ -284,11 +286,17 @@ def run_adapt(args: argparse.Namespace, *, progress: bool = True) -> dict[str, A
     out = Path(args.out)
     base = load_base(settings.base)
     record = _record(hs, args)
+    view = _live_view(args)
     shared = None
-    if args.link == "dds":
-        shared = make_link("dds", hs, domain_id=args.domain_id,
-                           interface=None if args.interface == "auto" else args.interface,
-                           **_dds_fields(args))
+    try:
+        if args.link == "dds":
+            shared = _with_view(make_link("dds", hs, domain_id=args.domain_id,
+                                          interface=None if args.interface == "auto" else args.interface,
+                                          **_dds_fields(args)), view)
+    except BaseException:
+        if view is not None:
+            view.close()
+        raise
     result: dict[str, Any] = {}
     try:
         for s in args.seeds:
@@ -301,7 +309,8 @@ def run_adapt(args: argparse.Namespace, *, progress: bool = True) -> dict[str, A
             _check_record(seed_dir, record, resume)
             done = _checkpoint_episode(seed_dir) if resume else 0
             _trim_timing(seed_dir, done) if resume else None
-            link = shared if shared is not None else make_link("inprocess", hs, seed=s)
+            link = shared if shared is not None else _with_view(
+                make_link("inprocess", hs, seed=s), view)
             snapshots = None
             if args.link == "inprocess":
                 snapshots = seed_dir / SNAPSHOT_DIR
@@ -324,7 +333,30 @@ def run_adapt(args: argparse.Namespace, *, progress: bool = True) -> dict[str, A
     finally:
         if shared is not None:
             shared.close()
+        if view is not None:
+            view.close()
     return result
+
+
+def _live_view(args: argparse.Namespace) -> Any:
+    """The Foxglove live view of `--live` (None without it); its address is printed."""
+    if args.live is None:
+        return None
+    from socnav_mj.hitl.live import LiveView, parse_address
+
+    host, port = parse_address(args.live)
+    view = LiveView(host, port, frame_id=args.odom_frame)
+    print(f"socnav-mj hitl adapt: live view on {view.url} (Foxglove: Open connection)",
+          file=sys.stderr, flush=True)
+    return view
+
+
+def _with_view(link: BaseLink, view: Any) -> BaseLink:
+    if view is None:
+        return link
+    from socnav_mj.hitl.live import LiveLink
+
+    return LiveLink(link, view)
 
 
 def cmd_adapt(args: argparse.Namespace) -> int:
@@ -386,6 +418,16 @@ def _resume_hint(args: argparse.Namespace) -> str:
     return resume_hint(_command_line(args))
 
 
+def _live_arg(text: str) -> str:
+    from socnav_mj.hitl.live import parse_address
+
+    try:
+        parse_address(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def _device_arg(text: str) -> str:
     """`--device`, checked as every training command checks it (imports torch only when given)."""
     from socnav_mj.pipeline.common import device_arg
@@ -436,6 +478,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                          "clock (synchronise it with the base's, e.g. chrony)")
     ad.add_argument("--record", action="store_true",
                     help="write every episode to seed_<s>/recordings/<role>_<episode>.mcap")
+    ad.add_argument("--live", type=_live_arg, default=None, metavar="[HOST:]PORT",
+                    help="serve a Foxglove live view of the crowd, the robot and the status "
+                         "(WebSocket; host default 127.0.0.1; e.g. 8765)")
     ad.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a method hyperparameter (after hitl.toml's [methods.<m>])")
     ad.add_argument("--settings", default=None, help="HITL settings TOML over baselines/hitl.toml")

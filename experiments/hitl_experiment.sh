@@ -13,7 +13,8 @@
 # rerun resumes it (`--resume`), and a fault of the link (an overrun on a loaded machine) voids that
 # episode, which is rerun (`--max-faults`). The stand-in serves the runs one after another: every episode
 # starts with the robot driving itself back to the start pose, as on a real base. Logs are copied to
-# OUT/logs/<task>/<method>_seed_0[_base]_episodes.csv and analysed by experiments/compare_from_logs.py.
+# OUT/logs/<task>/<method>_seed_0[_base]_episodes.csv and analysed by experiments/compare_from_logs.py
+# (Fig. real_compare) and experiments/hitl_traj_compare.py (Fig. real_traj_compare).
 # Runs go side by side when each pipeline has its own stand-in on its own DDS domain, e.g.
 #   METHODS=dsrl DOMAIN=42 bash experiments/hitl_experiment.sh &
 #   METHODS=policy_decorator DOMAIN=43 bash experiments/hitl_experiment.sh &
@@ -56,6 +57,8 @@ analyse() {  # the tasks on which every method has a window's worth, over their 
   [[ -n $done_min ]] || { echo "analyse: no task has a window of $WINDOW episodes for every method yet"; return 1; }
   "$PY" experiments/compare_from_logs.py --figure real_compare --seeds 0 --window "$WINDOW" \
     --episodes "$(( done_min < EPISODES ? done_min : EPISODES ))" --out "$OUT" "${src[@]}"
+  # Fig. real_traj_compare from the last 100 episodes' trajectories, once DSRL runs have them
+  "$PY" experiments/hitl_traj_compare.py "$ROOT" "$OUT" || echo "analyse: no real_traj_compare yet"
 }
 
 case "${1:-run}" in

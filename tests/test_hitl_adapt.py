@@ -219,3 +219,26 @@ def test_a_live_view_changes_nothing_of_the_run(files, reference, tmp_path: Path
     with pytest.raises(SystemExit):
         build_parser().parse_args(argv(files, tmp_path, "dsrl", "--live", "localhost:port"))
     assert "expected [HOST:]PORT" in capsys.readouterr().err
+
+
+def test_the_traj_figure_draws_a_recorded_hitl_episode(reference, tmp_path: Path) -> None:
+    """experiments/hitl_traj_compare.py on a real (tiny) HITL run folder: it picks a recorded
+    episode, copies its base and DSRL trajectories next to the figure and draws them."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "hitl_traj_compare", ROOT / "experiments" / "hitl_traj_compare.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    root = tmp_path / "runs"
+    (root / "dsrl" / "Corridor5KeepLeft").mkdir(parents=True)
+    (root / "dsrl" / "Corridor5KeepLeft" / "seed_0").symlink_to(reference["dsrl"])
+    assert (reference["dsrl"] / "hitl.json").is_file()  # the run's record of its [area]
+    assert mod._area(root / "dsrl" / "Corridor5KeepLeft" / "seed_0")["width"] == 6.0
+    out = tmp_path / "out"
+    assert mod.main([str(root), str(out)]) == 0
+    copied = sorted(p.name for p in (out / "traj_compare" / "Corridor5KeepLeft" / "traj").iterdir())
+    last = EPISODES - 1  # --traj-window 1: only the last episode is recorded
+    assert copied == [f"adapted_{last:05d}.npz", f"base_{last:05d}.npz"]
+    assert (out / "real_traj_compare.png").stat().st_size > 10_000
+    assert mod.main([str(tmp_path / "nothing"), str(out)]) == 1  # no run: a message, status 1

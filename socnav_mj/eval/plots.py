@@ -14,6 +14,7 @@ Matplotlib runs headless (Agg).
 from __future__ import annotations
 
 import json
+import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -109,7 +110,15 @@ def load_traj(seed_dir: str | Path, kind: str, episode: int) -> dict[str, np.nda
         return {k: z[k] for k in z.files}
 
 
-def _draw_episode(ax: Any, traj: Mapping[str, np.ndarray], area: float | None, title: str) -> None:
+#: the simulated tasks' goal and plot extent (m); the HITL task passes its own (scaled) ones
+SIM_GOAL = (0.0, 4.0)
+SIM_EXTENT = ((-5.0, 5.0), (-5.5, 5.5))
+
+
+def _draw_episode(ax: Any, traj: Mapping[str, np.ndarray], area: float | None, title: str,
+                  goal: tuple[float, float] = SIM_GOAL,
+                  extent: tuple[tuple[float, float], tuple[float, float]] = SIM_EXTENT,
+                  floor: tuple[float, float] | None = None) -> None:
     peds = np.asarray(traj["pedestrians"])  # (T+1, N, 2)
     for i in range(peds.shape[1]):
         p = peds[:, i]
@@ -122,12 +131,16 @@ def _draw_episode(ax: Any, traj: Mapping[str, np.ndarray], area: float | None, t
     ax.plot(robot[:, 0], robot[:, 1], color="black", lw=2.0)
     ax.plot(robot[0, 0], robot[0, 1], "ks", ms=4)
     ax.plot(robot[-1, 0], robot[-1, 1], "k*", ms=7)
-    ax.plot(0.0, 4.0, "x", color="0.4", ms=6)  # goal (0, +4)
+    ax.plot(*goal, "x", color="0.4", ms=6)
     if area is not None:
         for x in (-area, area):
             ax.axvline(x, color="black", ls=":", lw=1.2)
-    ax.set_xlim(-5.0, 5.0)
-    ax.set_ylim(-5.5, 5.5)
+    if floor is not None:  # the allowed floor of a HITL run (width x length, centred)
+        w, length = floor
+        ax.add_patch(plt.Rectangle((-w / 2, -length / 2), w, length, fill=False, ls="--",
+                                   lw=1.0, ec="0.5"))
+    ax.set_xlim(*extent[0])
+    ax.set_ylim(*extent[1])
     ax.set_aspect("equal")
     ax.tick_params(labelsize=6)
     ax.set_title(title, fontsize=7)
@@ -145,8 +158,15 @@ def plot_trajectories(
     rows: Sequence[tuple[str, str | Path, Sequence[int]]],
     out: str | Path,
     area_half_width: Mapping[str, float | None] | None = None,
+    *,
+    method: str = "DSRL",
+    goal: tuple[float, float] = SIM_GOAL,
+    extent: tuple[tuple[float, float], tuple[float, float]] = SIM_EXTENT,
+    floor: tuple[float, float] | None = None,
 ) -> Path:
-    """rows = (task label, seed dir, episodes); base and adapted per episode, side by side."""
+    """rows = (task label, seed dir, episodes); base and adapted (`method`) per episode, side by
+    side. `goal`, `extent` and `floor` place a task other than the simulated ones (the HITL
+    task's scaled route and its allowed floor)."""
     rows = [r for r in rows if r[2]]
     if not rows:
         raise ValueError("no recorded trajectories to plot")
@@ -161,11 +181,14 @@ def plot_trajectories(
                     ax.axis("off")
                     continue
                 t = load_traj(seed_dir, kind, episodes[j])
-                name = "base" if kind == "base" else "DSRL"
-                _draw_episode(ax, t, area, f"{task} ep {episodes[j]} {name}\n{_outcome(t)}")
+                name = "base" if kind == "base" else method
+                _draw_episode(ax, t, area, f"{task} ep {episodes[j]} {name}\n{_outcome(t)}",
+                              goal, extent, floor)
     drawn = any((area_half_width or {}).get(r[0]) for r in rows)
-    fig.suptitle("Robot (black, square = start, star = end, x = goal) and pedestrians (coloured)"
-                 + ("; dotted: designated area |x| = 2.5 m" if drawn else ""), fontsize=9)
+    title = ("Robot (black, square = start, star = end, x = goal) and pedestrians (coloured)"
+             + ("; dotted: designated area |x| = 2.5 m" if drawn else "")
+             + ("; dashed: the allowed floor" if floor is not None else ""))
+    fig.suptitle(textwrap.fill(title, width=int(14 * fig.get_figwidth())), fontsize=9)  # narrow figures
     return _save(fig, out)
 
 

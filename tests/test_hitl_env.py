@@ -211,3 +211,53 @@ def test_an_episode_is_recorded_and_a_void_one_keeps_its_recording(tmp_path) -> 
     assert len(topics["/odom"]) >= 0.8 * 4 * 0.25 * SETTINGS.standin.odom_rate
     assert len(topics["/socnav/markers"]) == 5  # the start and each step
     assert topics["/socnav/status"][-1][1].state == "fault"
+
+
+def test_render_draws_the_task_top_down_with_its_floor(tmp_path) -> None:
+    """render_mode "rgb_array": frames of the requested size that follow the episode, the top
+    camera spanning the floor and the corridor's scaled ends; no render mode, no frame; a wrong
+    one is refused."""
+    import mujoco
+
+    env = HitlEnv("Corridor5KeepLeft", render_mode="rgb_array", render_size=(96, 64))
+    try:
+        env.reset(seed=2003)
+        first = env.render()
+        for _ in range(3):
+            env.step(np.array([0.8, 0.0]))
+        later = env.render()
+        assert first.shape == later.shape == (64, 96, 3) and first.dtype == np.uint8
+        assert not np.array_equal(first, later)  # the robot and the crowd moved
+        model = env.physics.model.ptr
+        top = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "top")
+        ends = env.config.scenario["flow"]["half_length"]
+        assert model.cam_fovy[top] == pytest.approx(max(SETTINGS.area.length, 2 * ends) + 1.0)
+    finally:
+        env.close()
+    plain = HitlEnv("Corridor5KeepLeft")
+    try:
+        assert plain.render() is None
+    finally:
+        plain.close()
+    with pytest.raises(ValueError, match="render_mode"):
+        HitlEnv("Corridor5KeepLeft", render_mode="human")
+
+
+def test_the_overview_figure_writes_its_video_and_still(tmp_path) -> None:
+    """experiments/hitl_overview.py (Fig. hitl_simulation): one episode, two panels per frame."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    import imageio.v2 as imageio
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("hitl_overview", root / "experiments" / "hitl_overview.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["--seed", "2001", "--size", "48", "--out", str(tmp_path)]) == 0
+    result = json.loads((tmp_path / "overview.json").read_text())
+    assert result["frames"] >= 2
+    still = imageio.imread(tmp_path / "overview.png")
+    assert still.shape == (48, 96, 3)  # the task view and the rover's, side by side
+    assert len(imageio.mimread(tmp_path / "overview.mp4")) == result["frames"]

@@ -19,6 +19,7 @@ from socnav_mj.suite.socnav import PEDESTRIAN_COLORS
 
 ROBOT_TRAIL_RGBA = np.array([0.12, 0.32, 0.9, 0.9], dtype=np.float32)
 BOUNDARY_RGBA = np.array([0.05, 0.05, 0.05, 1.0], dtype=np.float32)
+FLOOR_RGBA = np.array([0.45, 0.45, 0.45, 1.0], dtype=np.float32)
 TRAIL_Z = 0.02
 
 
@@ -26,9 +27,16 @@ class TopDownRenderer:
     """Renders a SocNavEnv from the `top` camera, with robot and pedestrian trails."""
 
     def __init__(self, env, width: int = 480, height: int = 480, trail_length: int = 40,
-                 camera: str = "top") -> None:
+                 camera: str = "top", floor: tuple[float, float] | None = None,
+                 view_height: float | None = None) -> None:
+        """`floor`: (width, length) of an allowed floor centred on the origin, outlined dashed
+        (the HITL task's area); `view_height`: metres the orthographic `camera` spans vertically
+        (default: the scene's, 15.5 m for the simulated tasks)."""
         self.env = env.unwrapped
         model = self.env.physics.model.ptr
+        if view_height is not None:
+            model.cam_fovy[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)] = view_height
+        self.floor = floor
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
         self.renderer = mujoco.Renderer(model, height=height, width=width, max_geom=20000)
@@ -74,11 +82,25 @@ class TopDownRenderer:
             for y in np.arange(-7.5, 7.5, 0.5):
                 self._add_segment(scene, (x, y), (x, y + 0.25), 2.0, BOUNDARY_RGBA)
 
+    def _add_floor(self, scene) -> None:
+        """The allowed floor's outline, dashed (0.3 m dashes every 0.45 m)."""
+        w, length = self.floor[0] / 2, self.floor[1] / 2
+        corners = [(-w, -length), (w, -length), (w, length), (-w, length), (-w, -length)]
+        for a, b in zip(corners[:-1], corners[1:], strict=True):
+            a, b = np.array(a), np.array(b)
+            side = float(np.linalg.norm(b - a))
+            for t in np.arange(0.0, side, 0.45):
+                e = min(t + 0.3, side)
+                self._add_segment(scene, a + (b - a) * t / side, a + (b - a) * e / side, 2.0,
+                                  FLOOR_RGBA)
+
     def render(self) -> np.ndarray:
         env = self.env
         self.renderer.update_scene(env.physics.data.ptr, camera=self.camera)
         scene = self.renderer.scene
         self._add_boundaries(scene)
+        if self.floor is not None:
+            self._add_floor(scene)
         robot = self.robot_trail[-self.trail_length:]
         for a, b in zip(robot[:-1], robot[1:], strict=True):
             self._add_segment(scene, a, b, 4.0, ROBOT_TRAIL_RGBA)

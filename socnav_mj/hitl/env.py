@@ -71,6 +71,7 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium
+import mujoco
 import numpy as np
 from gymnasium import spaces
 
@@ -237,9 +238,12 @@ class HitlEnv(gymnasium.Env):
         on_episode_end: called with (env, episode, info) after each episode's end (snapshots).
         owns_link: close the link on `close()`.
         signals: the SIGINT/SIGTERM latch the safety checks read (installed at each reset).
+        render_mode: "rgb_array" for `render()`: the task as `SocNavEnv` draws it, top-down (the
+            virtual crowd and the robot where odometry puts it, with trails), in the task frame.
+        render_size: (width, height) of rendered frames in pixels.
     """
 
-    metadata = {"render_modes": [], "render_fps": 4}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(
         self,
@@ -255,9 +259,15 @@ class HitlEnv(gymnasium.Env):
         on_episode_end: Callable[[HitlEnv, int, dict], None] | None = None,
         owns_link: bool = False,
         signals: SignalLatch = SIGNALS,
+        render_mode: str | None = None,
+        render_size: tuple[int, int] = (480, 480),
     ) -> None:
         if on_fault not in ("terminate", "raise"):
             raise ValueError(f"on_fault must be 'terminate' or 'raise', got {on_fault!r}")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode, self.render_size = render_mode, render_size
+        self._renderer = None
         self.settings = settings = settings or load_settings()
         if link is None:
             from socnav_mj.hitl.sim import BaseConfig, InProcessLink, SimulatedBase
@@ -420,6 +430,8 @@ class HitlEnv(gymnasium.Env):
         odom = self.link.latest()
         self.robot.set_state(self.frame.robot_state(odom), self.physics)
         self.task.robot_state = self.robot.state(self.physics)
+        if self._renderer is not None:
+            self._renderer.reset()
         self._tick = self.link.now()
         self._timing.start_link = self._tick
         self._timing.start_wall = self._timing.last_wall = time.perf_counter()
@@ -522,6 +534,8 @@ class HitlEnv(gymnasium.Env):
             self._end_episode(info)
         state = "episode" if not self._episode_over else "stopped" if self._left_area else "idle"
         self._publish(state, odom)
+        if self._renderer is not None:
+            self._renderer.record()
         return self._obs(), float(task.reward), terminated, truncated, info
 
     def _response(self, odom: Odometry | None) -> None:
@@ -686,7 +700,25 @@ class HitlEnv(gymnasium.Env):
             if fault:  # a void episode keeps its recording, under a name that says so
                 rec.path.replace(rec.path.with_name(rec.path.stem + f"_fault_{fault}.mcap"))
 
+    def render(self):
+        """A top-down frame of the task (render_mode "rgb_array"; None otherwise)."""
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            from socnav_mj.eval.video import TopDownRenderer
+
+            a = self.settings.area  # the floor, and a corridor's pedestrians turning round past it
+            ends = self.config.scenario.get("flow", {}).get("half_length", 0.0)
+            span = max(a.length, 2.0 * ends) + 1.0
+            self._renderer = TopDownRenderer(self, *self.render_size, floor=(a.width, a.length),
+                                             view_height=span)
+        mujoco.mj_kinematics(self.physics.model.ptr, self.physics.data.ptr)  # the shadow is never stepped
+        return self._renderer.render()
+
     def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
         if not self._episode_over:
             self._close_recorder()
         self.safety.stop_now()

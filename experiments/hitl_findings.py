@@ -7,7 +7,10 @@ writes `findings.{json,md}` next to it, one verdict per statement, held or not, 
 (1) DSRL keeps the base's success: its worst window Δ success >= −5 points, on each task;
 (2) DSRL keeps the navigation time: its worst window Δ navigation time <= +1 s (four control periods);
 (3) Policy Decorator's success drops on keep-left: its worst window below DSRL's and below −5 points;
-(4) Policy Decorator is slower on both tasks: its mean Δ navigation time over the windows above DSRL's.
+(4) Policy Decorator is slower on both tasks: its mean Δ navigation time over the windows above DSRL's;
+(5) DSRL improves the return over the base throughout: Δ return > 0 in every window;
+(6) Policy Decorator's return is higher than DSRL's here (the paper's observation, which it puts down to
+    the lower top speed narrowing the diffusion policy's choices): its mean Δ return above DSRL's.
 """
 
 from __future__ import annotations
@@ -36,14 +39,18 @@ def findings(summary: dict) -> list[dict]:
         if task not in dsrl:
             continue
         ds, dn = _series(dsrl[task], "success_rate"), _series(dsrl[task], "nav_time")
+        dr = _series(dsrl[task], "return")
         rows.append({"task": task, "finding": "DSRL keeps the base's success",
                      "held": min(ds) >= SUCCESS_MARGIN, "dsrl_worst_success_pt": round(100 * min(ds), 1)})
         rows.append({"task": task, "finding": "DSRL keeps the navigation time",
                      "held": bool(dn) and max(dn) <= NAV_MARGIN,
                      "dsrl_worst_nav_time_s": round(max(dn), 2) if dn else None})
+        rows.append({"task": task, "finding": "DSRL improves the return throughout",
+                     "held": bool(dr) and min(dr) > 0, "dsrl_lowest_return": round(min(dr), 3)})
         if task not in pd:
             continue
         ps, pn = _series(pd[task], "success_rate"), _series(pd[task], "nav_time")
+        pr = _series(pd[task], "return")
         if "KeepLeft" in task:
             rows.append({"task": task, "finding": "Policy Decorator's success drops",
                          "held": min(ps) < min(min(ds), SUCCESS_MARGIN),
@@ -52,6 +59,9 @@ def findings(summary: dict) -> list[dict]:
         rows.append({"task": task, "finding": "Policy Decorator is slower than DSRL",
                      "held": _mean(pn) > _mean(dn), "pd_mean_nav_time_s": round(_mean(pn), 2),
                      "dsrl_mean_nav_time_s": round(_mean(dn), 2)})
+        rows.append({"task": task, "finding": "Policy Decorator's return higher than DSRL's",
+                     "held": _mean(pr) > _mean(dr), "pd_mean_return": round(_mean(pr), 3),
+                     "dsrl_mean_return": round(_mean(dr), 3)})
     return rows
 
 

@@ -16,17 +16,19 @@ def _module():
     return mod
 
 
-def _analysis(success: list[float], nav: list[float | None]) -> dict:
-    return {"diff": {"success_rate": {"mean": success}, "nav_time": {"mean": nav}}}
+def _analysis(success: list[float], nav: list[float | None], ret: list[float] | None = None) -> dict:
+    ret = ret if ret is not None else [0.1] * len(success)
+    return {"diff": {"success_rate": {"mean": success}, "nav_time": {"mean": nav},
+                     "return": {"mean": ret}}}
 
 
 def test_findings_follow_the_windows(tmp_path: Path) -> None:
     kl, kr = "Corridor5KeepLeft-v0", "Corridor5KeepRight-v0"
     summary = {"tasks": [kl, kr], "episodes": 150, "window": 50, "analyses": {
-        "dsrl": {kl: _analysis([0.0, -0.04, 0.06], [0.2, -0.5, None]),
-                 kr: _analysis([-0.08, 0.0, 0.02], [1.4, 0.0, -1.0])},
-        "policy_decorator": {kl: _analysis([-0.02, -0.20, 0.0], [0.5, 1.0, 2.0]),
-                             kr: _analysis([0.0, 0.0, 0.0], [-2.0, -2.0, -2.0])}}}
+        "dsrl": {kl: _analysis([0.0, -0.04, 0.06], [0.2, -0.5, None], [0.1, 0.3, 0.5]),
+                 kr: _analysis([-0.08, 0.0, 0.02], [1.4, 0.0, -1.0], [-0.1, 0.3, 0.5])},
+        "policy_decorator": {kl: _analysis([-0.02, -0.20, 0.0], [0.5, 1.0, 2.0], [0.5, 0.5, 0.5]),
+                             kr: _analysis([0.0, 0.0, 0.0], [-2.0, -2.0, -2.0], [0.1, 0.1, 0.1])}}}
     (tmp_path / "summary.json").write_text(json.dumps(summary))
     mod = _module()
     assert mod.main([str(tmp_path)]) == 0
@@ -40,6 +42,10 @@ def test_findings_follow_the_windows(tmp_path: Path) -> None:
     assert (kr, "Policy Decorator's success drops") not in rows  # stated for keep-left only
     assert rows[(kl, "Policy Decorator is slower than DSRL")]["held"]
     assert not rows[(kr, "Policy Decorator is slower than DSRL")]["held"]
+    assert rows[(kl, "DSRL improves the return throughout")]["held"]
+    assert not rows[(kr, "DSRL improves the return throughout")]["held"]  # the first window: -0.1
+    assert rows[(kl, "Policy Decorator's return higher than DSRL's")]["held"]  # 0.5 > 0.3
+    assert not rows[(kr, "Policy Decorator's return higher than DSRL's")]["held"]  # 0.1 < 0.233
     assert "| Corridor5KeepRight-v0 | DSRL keeps the base's success | no |" in (tmp_path / "findings.md").read_text()
 
 

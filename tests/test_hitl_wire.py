@@ -140,6 +140,32 @@ def test_direct_odometry_and_clock_codecs_equal_the_generic_one(frame):
         M.Clock_(M.Time_(sec=2**31)).serialize()
 
 
+def test_direct_marker_array_codec_equals_the_generic_one():
+    """MarkerArray_ writes its CDR directly (every control period): the crowd's arrays of each size,
+    and markers with every optional field filled at lengths that move every later alignment."""
+    from cyclonedds.idl._support import Endianness
+
+    rng = np.random.default_rng(0)
+    for n in (0, 1, 6, 16):
+        cylinders = [Cylinder(*rng.normal(size=2), 0.3, 1.7) for _ in range(n)]
+        for clear in (True, False):
+            msg = M.marker_array(cylinders, "odom"[: n % 5], 3.25 * n, ns="p" * n, clear=clear)
+            assert msg.serialize() == msg.__idl__.serialize(msg), (n, clear)
+    rich = samples()["MarkerArray_"]
+    for k in range(1, 9):  # strings and sequences of k elements: every padding in turn
+        m = rich.markers[-1]
+        m.ns, m.text, m.texture.format = "n" * k, "t" * (k + 1), "f" * (k + 2)
+        m.points = [M.Point_(*rng.normal(size=3)) for _ in range(k % 3)]
+        m.colors = [M.ColorRGBA_(0.5, 0.25, 0.125, 1.0)] * (k % 2)
+        m.texture.data, m.mesh_file.data = list(range(k)), list(range(k, 0, -1))
+        m.uv_coordinates = [M.UVCoordinate_(0.5, 0.25)] * (k % 4)
+        m.frame_locked = m.mesh_use_embedded_materials = bool(k % 2)
+        assert rich.serialize() == rich.__idl__.serialize(rich), k
+    big = rich.serialize(endianness=Endianness.Big)  # not the direct codec's: the generic one
+    assert big[:4] == b"\x00\x00\x00\x00"  # float32 colours come back rounded: compare bytes
+    assert M.MarkerArray_.deserialize(big).serialize(endianness=Endianness.Big) == big
+
+
 def test_a_wrong_layout_is_caught(store):
     """The comparison can fail: the same Odometry with `child_frame_id` moved is other bytes."""
     _, ts = store

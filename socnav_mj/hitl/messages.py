@@ -82,6 +82,83 @@ def _odometry_bytes(msg) -> bytes:
                      b"\x00" * (-end % 8), doubles))
 
 
+class _CdrWriter:
+    """Plain CDR (XCDR1, little-endian) into a byte list: each primitive aligned to its own size
+    (at most 8) from the start of the body, after the 4-byte encapsulation header."""
+
+    def __init__(self) -> None:
+        self.parts = [_CDR_LE]
+        self.n = 0  # body offset
+
+    def _put(self, raw: bytes, align: int) -> None:
+        pad = -self.n % align
+        if pad:
+            self.parts.append(b"\x00" * pad)
+        self.parts.append(raw)
+        self.n += pad + len(raw)
+
+    def u32(self, v: int) -> None:
+        self._put(_U32.pack(v), 4)
+
+    def pack(self, st: struct.Struct, align: int, *values) -> None:
+        self._put(st.pack(*values), align)
+
+    def string(self, text: str) -> None:
+        raw = text.encode("utf-8")
+        self._put(_U32.pack(len(raw) + 1) + raw + b"\x00", 4)
+
+    def octets(self, data) -> None:  # sequence<uint8>
+        self._put(_U32.pack(len(data)) + bytes(data), 4)
+
+    def boolean(self, v: bool) -> None:
+        self._put(b"\x01" if v else b"\x00", 1)
+
+    def bytes(self) -> bytes:
+        return b"".join(self.parts)
+
+
+_I3 = struct.Struct("<iii")
+_D3, _D4 = struct.Struct("<3d"), struct.Struct("<4d")
+_F2, _F4 = struct.Struct("<2f"), struct.Struct("<4f")
+
+
+def _write_header(out: _CdrWriter, h) -> None:
+    out.pack(_TIME, 4, h.stamp.sec, h.stamp.nanosec)
+    out.string(h.frame_id)
+
+
+def _write_marker(out: _CdrWriter, m) -> None:
+    """visualization_msgs/Marker, field by field in the .msg order of `Marker_`."""
+    _write_header(out, m.header)
+    out.string(m.ns)
+    out.pack(_I3, 4, m.id, m.type, m.action)
+    p, q = m.pose.position, m.pose.orientation
+    out.pack(_D3, 8, p.x, p.y, p.z)
+    out.pack(_D4, 8, q.x, q.y, q.z, q.w)
+    out.pack(_D3, 8, m.scale.x, m.scale.y, m.scale.z)
+    out.pack(_F4, 4, m.color.r, m.color.g, m.color.b, m.color.a)
+    out.pack(_TIME, 4, m.lifetime.sec, m.lifetime.nanosec)
+    out.boolean(m.frame_locked)
+    out.u32(len(m.points))
+    for pt in m.points:
+        out.pack(_D3, 8, pt.x, pt.y, pt.z)
+    out.u32(len(m.colors))
+    for c in m.colors:
+        out.pack(_F4, 4, c.r, c.g, c.b, c.a)
+    out.string(m.texture_resource)
+    _write_header(out, m.texture.header)
+    out.string(m.texture.format)
+    out.octets(m.texture.data)
+    out.u32(len(m.uv_coordinates))
+    for uv in m.uv_coordinates:
+        out.pack(_F2, 4, uv.u, uv.v)
+    out.string(m.text)
+    out.string(m.mesh_resource)
+    out.string(m.mesh_file.filename)
+    out.octets(m.mesh_file.data)
+    out.boolean(m.mesh_use_embedded_materials)
+
+
 def _read_cdr_string(data: bytes, offset: int) -> tuple[str, int]:
     """(text, body offset after it) of the CDR string at body `offset` (data includes the header)."""
     offset += -offset % 4
@@ -285,6 +362,20 @@ class Marker_(IdlStruct, typename="visualization_msgs::msg::dds_::Marker_"):
 @dataclass
 class MarkerArray_(IdlStruct, typename="visualization_msgs::msg::dds_::MarkerArray_"):
     markers: t.sequence[Marker_] = field(default_factory=list)
+
+    # sent every control period, between the tick and the next command: the generic codec took
+    # ~1.9 ms for the crowd's 7 markers, this one writes the same bytes in ~0.1 ms
+    def serialize(self, buffer=None, endianness=None, use_version_2=None) -> bytes:
+        if _fast(buffer, endianness, use_version_2):
+            try:
+                out = _CdrWriter()
+                out.u32(len(self.markers))
+                for m in self.markers:
+                    _write_marker(out, m)
+                return out.bytes()
+            except (struct.error, TypeError, AttributeError, ValueError):
+                pass  # out of range or mistyped: the generic path raises its own error
+        return super().serialize(buffer=buffer, endianness=endianness, use_version_2=use_version_2)
 
 
 #: Marker constants used here (the same values in Humble and Jazzy)

@@ -50,7 +50,9 @@ analyse() {  # the tasks on which every method has a window's worth, over their 
     for m in $METHODS; do
       cp "$ROOT/$m/$t/seed_0/episodes.csv" "$OUT/logs/$t/${m}_seed_0_episodes.csv"
       cp "$ROOT/$m/$t/seed_0/base_episodes.csv" "$OUT/logs/$t/${m}_seed_0_base_episodes.csv"
-      cp "$ROOT/$m/$t/seed_0/link_timing.json" "$OUT/logs/$t/${m}_seed_0_link_timing.json" 2>/dev/null || true
+      for f in link_timing.json faults.jsonl; do
+        [[ -f $ROOT/$m/$t/seed_0/$f ]] && cp "$ROOT/$m/$t/seed_0/$f" "$OUT/logs/$t/${m}_seed_0_$f"
+      done
       src+=(--source "$m/$t:0=$OUT/logs/$t/${m}_")
     done
   done

@@ -287,10 +287,12 @@ def test_pretrain_sigterm_checkpoints_and_its_resume_hint_finishes_the_run(tmp_p
     cmd = [sys.executable, "-m", "socnav_mj.cli", *args, "--json"]
     proc = subprocess.Popen(cmd, cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)  # fmt: skip
+    progress = out / "progress.csv"
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None and not (out / "progress.csv").exists():
+    while time.monotonic() < deadline and proc.poll() is None:
+        if progress.exists() and len(progress.read_text().splitlines()) >= 2:  # the first episode row
+            break
         time.sleep(0.02)
-    time.sleep(0.5)
     assert proc.poll() is None, f"run ended before the signal: {proc.communicate()[1][-2000:]}"
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)

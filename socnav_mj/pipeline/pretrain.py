@@ -536,10 +536,11 @@ class Pretrainer:
 
     # ---- main loop
 
-    def run(self) -> dict[str, Any]:
-        """Train to `spec.steps`; SIGTERM/SIGINT end it after the current step, checkpointed."""
+    def run(self, stop: StopSignals | None = None) -> dict[str, Any]:
+        """Train to `spec.steps`; SIGTERM/SIGINT end it after the current step, checkpointed.
+        `stop`: signal handling already entered by the caller (released here at the end)."""
         spec, cfg, st = self.spec, self.cfg, self.st
-        stop = StopSignals().__enter__()
+        stop = stop if stop is not None else StopSignals().__enter__()
         from tqdm.auto import tqdm
 
         bar = tqdm(total=spec.steps, initial=min(st.env_steps, spec.steps), file=sys.stderr,
@@ -662,7 +663,14 @@ def train(
                     "env_steps": int(loop["env_steps"]), "episodes": int(loop["episodes"]),
                     "updates": int(loop["updates"]), "wall_s": float(loop["wall_s"]),
                     "last_eval": state.get("last_eval"), "already_complete": True}  # fmt: skip
-    return Pretrainer(spec, out, resume=resume, progress=progress, command=command).run()
+    # handled from here on: a signal while the run is still being set up stops it cleanly too
+    stop = StopSignals().__enter__()
+    try:
+        trainer = Pretrainer(spec, out, resume=resume, progress=progress, command=command)
+    except BaseException:
+        stop.__exit__()
+        raise
+    return trainer.run(stop)
 
 
 # ---------------------------------------------------------------- experts

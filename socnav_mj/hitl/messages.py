@@ -45,7 +45,7 @@ def _zeros36() -> list[float]:
     return [0.0] * 36
 
 
-# --- direct CDR for the two messages on the hot path (the 50 Hz odometry and the 100 Hz clock) ----
+# --- direct CDR for the messages on the hot path (odometry, clock, the crowd's markers) ---------
 #: the encapsulation header of plain CDR (XCDR1), little-endian: what ROS 2 nodes write on x86 and ARM
 _CDR_LE = b"\x00\x01\x00\x00"
 _TIME = struct.Struct("<iI")
@@ -59,27 +59,16 @@ def _fast(buffer, endianness, use_version_2) -> bool:
             and (endianness is None or endianness.name == "Little") and sys.byteorder == "little")
 
 
-def _cdr_string(text: str, offset: int) -> tuple[bytes, int]:
-    """A CDR string (uint32 length with NUL, UTF-8, NUL) aligned to 4 at `offset` of the body."""
-    raw = text.encode("utf-8")
-    pad = -offset % 4
-    out = b"\x00" * pad + _U32.pack(len(raw) + 1) + raw + b"\x00"
-    return out, offset + len(out)
-
-
-def _odometry_bytes(msg) -> bytes:
-    frame, end = _cdr_string(msg.header.frame_id, 8)
-    child, end = _cdr_string(msg.child_frame_id, end)
-    p, q = msg.pose.pose.position, msg.pose.pose.orientation
-    v, w = msg.twist.twist.linear, msg.twist.twist.angular
-    pose_cov, twist_cov = msg.pose.covariance, msg.twist.covariance
-    if len(pose_cov) != 36 or len(twist_cov) != 36:
-        raise ValueError("covariance arrays hold 36 values")
-    doubles = _DOUBLES.pack(p.x, p.y, p.z, q.x, q.y, q.z, q.w, *pose_cov,
-                            v.x, v.y, v.z, w.x, w.y, w.z, *twist_cov)
-    stamp = msg.header.stamp
-    return b"".join((_CDR_LE, _TIME.pack(stamp.sec, stamp.nanosec), frame, child,
-                     b"\x00" * (-end % 8), doubles))
+def _serialize(msg, write, buffer, endianness, use_version_2) -> bytes:
+    """`write(msg)`, the direct bytes, where a serialize call asks for what it writes; else, or
+    when a value is out of range or mistyped, Cyclone's generic codec (which raises its own error)."""
+    if _fast(buffer, endianness, use_version_2):
+        try:
+            return write(msg)
+        except (struct.error, TypeError, AttributeError, ValueError):
+            pass
+    return msg.__idl__.serialize(msg, buffer=buffer, endianness=endianness,
+                                 use_version_2=use_version_2)
 
 
 class _CdrWriter:
@@ -120,6 +109,33 @@ class _CdrWriter:
 _I3 = struct.Struct("<iii")
 _D3, _D4 = struct.Struct("<3d"), struct.Struct("<4d")
 _F2, _F4 = struct.Struct("<2f"), struct.Struct("<4f")
+
+
+def _clock_bytes(msg) -> bytes:
+    return _CDR_LE + _TIME.pack(msg.clock.sec, msg.clock.nanosec)
+
+
+def _odometry_bytes(msg) -> bytes:
+    """Two strings, then 85 doubles on an 8-byte boundary."""
+    out = _CdrWriter()
+    _write_header(out, msg.header)
+    out.string(msg.child_frame_id)
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    v, w = msg.twist.twist.linear, msg.twist.twist.angular
+    pose_cov, twist_cov = msg.pose.covariance, msg.twist.covariance
+    if len(pose_cov) != 36 or len(twist_cov) != 36:
+        raise ValueError("covariance arrays hold 36 values")
+    out.pack(_DOUBLES, 8, p.x, p.y, p.z, q.x, q.y, q.z, q.w, *pose_cov,
+             v.x, v.y, v.z, w.x, w.y, w.z, *twist_cov)
+    return out.bytes()
+
+
+def _marker_array_bytes(msg) -> bytes:
+    out = _CdrWriter()
+    out.u32(len(msg.markers))
+    for m in msg.markers:
+        _write_marker(out, m)
+    return out.bytes()
 
 
 def _write_header(out: _CdrWriter, h) -> None:
@@ -220,12 +236,7 @@ class Clock_(IdlStruct, typename="rosgraph_msgs::msg::dds_::Clock_"):
 
     # the stand-in publishes 100 of these per link second: a fixed 12-byte layout, packed directly
     def serialize(self, buffer=None, endianness=None, use_version_2=None) -> bytes:
-        if _fast(buffer, endianness, use_version_2):
-            try:
-                return _CDR_LE + _TIME.pack(self.clock.sec, self.clock.nanosec)
-            except (struct.error, TypeError, AttributeError):
-                pass  # out of range or mistyped: the generic path raises its own error
-        return super().serialize(buffer=buffer, endianness=endianness, use_version_2=use_version_2)
+        return _serialize(self, _clock_bytes, buffer, endianness, use_version_2)
 
     @classmethod
     def deserialize(cls, data, has_header=True, use_version_2=None):
@@ -291,16 +302,11 @@ class Odometry_(IdlStruct, typename="nav_msgs::msg::dds_::Odometry_"):
     pose: PoseWithCovariance_ = field(default_factory=PoseWithCovariance_)
     twist: TwistWithCovariance_ = field(default_factory=TwistWithCovariance_)
 
-    # 50 Hz per link second each way (the stand-in writes, the learner reads): Cyclone's generic
-    # Python codec takes ~0.3 ms a message; this one packs the same bytes in one struct call
-    # (two strings, then 85 doubles on an 8-byte boundary); tests/test_hitl_wire.py compares them.
+    # 50 per link second each way (the stand-in writes, the learner reads): Cyclone's generic
+    # Python codec takes ~50 us a message each way, the direct codecs a few
+    # (benchmarks/bench_hitl_codec.py); tests/test_hitl_wire.py compares the bytes.
     def serialize(self, buffer=None, endianness=None, use_version_2=None) -> bytes:
-        if _fast(buffer, endianness, use_version_2):
-            try:
-                return _odometry_bytes(self)
-            except (struct.error, TypeError, AttributeError, ValueError):
-                pass  # out of range or mistyped: the generic path raises its own error
-        return super().serialize(buffer=buffer, endianness=endianness, use_version_2=use_version_2)
+        return _serialize(self, _odometry_bytes, buffer, endianness, use_version_2)
 
     @classmethod
     def deserialize(cls, data, has_header=True, use_version_2=None):
@@ -363,19 +369,10 @@ class Marker_(IdlStruct, typename="visualization_msgs::msg::dds_::Marker_"):
 class MarkerArray_(IdlStruct, typename="visualization_msgs::msg::dds_::MarkerArray_"):
     markers: t.sequence[Marker_] = field(default_factory=list)
 
-    # sent every control period, between the tick and the next command: the generic codec took
-    # ~1.9 ms for the crowd's 7 markers, this one writes the same bytes in ~0.1 ms
+    # sent every control period, between the tick and the next command: the generic codec takes
+    # ~0.76 ms for the crowd's markers, the direct one ~0.1 ms (benchmarks/bench_hitl_codec.py)
     def serialize(self, buffer=None, endianness=None, use_version_2=None) -> bytes:
-        if _fast(buffer, endianness, use_version_2):
-            try:
-                out = _CdrWriter()
-                out.u32(len(self.markers))
-                for m in self.markers:
-                    _write_marker(out, m)
-                return out.bytes()
-            except (struct.error, TypeError, AttributeError, ValueError):
-                pass  # out of range or mistyped: the generic path raises its own error
-        return super().serialize(buffer=buffer, endianness=endianness, use_version_2=use_version_2)
+        return _serialize(self, _marker_array_bytes, buffer, endianness, use_version_2)
 
 
 #: Marker constants used here (the same values in Humble and Jazzy)

@@ -288,17 +288,12 @@ def run_adapt(args: argparse.Namespace, *, progress: bool = True) -> dict[str, A
     record = _record(hs, args)
     view = _live_view(args)
     shared = None
+    result: dict[str, Any] = {}
     try:
         if args.link == "dds":
             shared = _with_view(make_link("dds", hs, domain_id=args.domain_id,
                                           interface=None if args.interface == "auto" else args.interface,
                                           **_dds_fields(args)), view)
-    except BaseException:
-        if view is not None:
-            view.close()
-        raise
-    result: dict[str, Any] = {}
-    try:
         for s in args.seeds:
             seed_dir = out / f"seed_{s}"
             if args.resume and (moved := _void_start(seed_dir)) is not None:

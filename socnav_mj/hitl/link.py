@@ -17,6 +17,13 @@ import math
 from dataclasses import dataclass, field
 
 
+def split_seconds(t: float) -> tuple[int, int]:
+    """Seconds -> (whole seconds, nanoseconds in [0, 1e9)), nanoseconds rounded: how ROS's
+    builtin_interfaces/Time and Foxglove's Timestamp carry a time."""
+    sec, nanosec = divmod(round(float(t) * 1_000_000_000), 1_000_000_000)
+    return int(sec), int(nanosec)
+
+
 class LinkError(RuntimeError):
     """The link to the base is down or was never up (no peer, closed, the base process died)."""
 

@@ -19,11 +19,10 @@ the SDK queues messages per client and drops the oldest when a client falls behi
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import asdict
 from typing import Any
 
-from socnav_mj.hitl.link import BaseLink, Cylinder, Odometry, Status, VelocityCommand
+from socnav_mj.hitl.link import BaseLink, Cylinder, Odometry, Status, VelocityCommand, split_seconds
 
 SCENE_TOPIC = "/socnav/scene"
 STATUS_TOPIC = "/socnav/status"
@@ -100,8 +99,8 @@ class LiveView:
         return f"ws://{self.host}:{self.port}"
 
     def _timestamp(self, t: float):
-        sec = math.floor(t)
-        return self._m.Timestamp(sec=int(sec), nsec=min(int(round((t - sec) * 1e9)), 999_999_999))
+        sec, nsec = split_seconds(t)
+        return self._m.Timestamp(sec=sec, nsec=nsec)
 
     def show(self, stamp: float, cylinders: list[Cylinder]) -> None:
         """The crowd, the goal and the robot as one scene entity (replacing the previous one)."""

@@ -26,7 +26,7 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
     raise ImportError(
         "socnav_mj.hitl.messages needs Cyclone DDS: pip install 'socnav_mj[hitl]'") from exc
 
-from socnav_mj.hitl.link import Cylinder, Odometry, Status, VelocityCommand
+from socnav_mj.hitl.link import Cylinder, Odometry, Status, VelocityCommand, split_seconds
 
 #: the ROS 2 distributions whose message definitions these types were checked against
 DISTROS = ("humble", "jazzy")
@@ -415,7 +415,7 @@ def time_msg(t_s: float) -> Time_:
     t_s = float(t_s)
     if not math.isfinite(t_s):
         raise ValueError(f"time must be finite, got {t_s!r}")
-    sec, nanosec = divmod(round(t_s * _NS), _NS)
+    sec, nanosec = split_seconds(t_s)
     if not -(2**31) <= sec < 2**31:
         raise ValueError(f"time {t_s!r} s does not fit builtin_interfaces/Time (int32 seconds)")
     return Time_(sec=int(sec), nanosec=int(nanosec))

@@ -7,9 +7,10 @@ episodes' of both the adapted policy and its paired base, `--traj-window`), the 
 by `socnav_mj.eval.plots.select_episodes`: the first of the final 100 in which the base broke the
 task's convention (the paper: "conventions that were ignored by the base policy prior to
 learning"), else the first of them. Its two trajectory files are copied to
-`OUT/traj_compare/<task>/traj/` (a few KB; the figure can be redrawn from them) and drawn in the
-task frame of the HITL run: the scaled route (goal at 4 m x `[area] scale`), the allowed floor
-(`[area] width` x `length`, dashed), the pedestrians' paths. Writes `OUT/real_traj_compare.png`.
+`OUT/traj_compare/<task>/traj/` (a few KB; the figure can be redrawn from them; a task whose run
+folder is gone keeps the pair copied before) and drawn in the task frame of the HITL run: the scaled
+route (goal at 4 m x `[area] scale`), the allowed floor (`[area] width` x `length`, dashed), the
+pedestrians' paths. Writes `OUT/real_traj_compare.png`.
 """
 
 from __future__ import annotations
@@ -40,6 +41,20 @@ def _area(seed_dir: Path) -> dict:
     return {"width": a.width, "length": a.length, "scale": a.scale}
 
 
+def _kept(out: Path, fresh: set[str]) -> list[tuple[str, Path, list[int]]]:
+    """The pairs copied by an earlier analysis for tasks whose run folder is gone (the record)."""
+    rows = []
+    for traj in sorted(out.glob("traj_compare/*/traj")):
+        task = traj.parent.name
+        adapted = sorted(traj.glob("adapted_*.npz"))
+        if task in fresh or len(adapted) != 1:
+            continue
+        episode = int(adapted[0].stem.split("_")[1])
+        if (traj / f"base_{episode:05d}.npz").is_file():
+            rows.append((task, traj.parent, [episode]))
+    return rows
+
+
 def main(argv: list[str]) -> int:
     if len(argv) != 2:
         print(__doc__.strip().splitlines()[2].strip(), file=sys.stderr)
@@ -54,10 +69,14 @@ def main(argv: list[str]) -> int:
             continue
         dst = out / "traj_compare" / task / "traj"
         dst.mkdir(parents=True, exist_ok=True)
+        for stale in dst.glob("*.npz"):  # one pair per task
+            stale.unlink()
         for kind in ("base", "adapted"):
             shutil.copy2(seed_dir / "traj" / f"{kind}_{episodes[0]:05d}.npz", dst)
         rows.append((task, dst.parent, episodes))
         area = area or _area(seed_dir)
+    rows += _kept(out, {task for task, _, _ in rows})
+    rows.sort(key=lambda row: row[0])
     if not rows:
         print(f"hitl_traj_compare: no DSRL run under {root} has recorded trajectories", file=sys.stderr)
         return 1

@@ -241,4 +241,9 @@ def test_the_traj_figure_draws_a_recorded_hitl_episode(reference, tmp_path: Path
     last = EPISODES - 1  # --traj-window 1: only the last episode is recorded
     assert copied == [f"adapted_{last:05d}.npz", f"base_{last:05d}.npz"]
     assert (out / "real_traj_compare.png").stat().st_size > 10_000
-    assert mod.main([str(tmp_path / "nothing"), str(out)]) == 1  # no run: a message, status 1
+    # the run folder gone: the pair copied before is the record, and the figure is drawn from it
+    (out / "real_traj_compare.png").unlink()
+    assert mod.main([str(tmp_path / "nothing"), str(out)]) == 0
+    assert (out / "real_traj_compare.png").stat().st_size > 10_000
+    # no run and no record: a message, status 1
+    assert mod.main([str(tmp_path / "nothing"), str(tmp_path / "empty")]) == 1

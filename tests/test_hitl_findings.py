@@ -60,11 +60,20 @@ def _run_folder(root: Path, method: str, task: str, episodes: int) -> None:
         (seed / name).write_text("\n".join(lines[: episodes + 1]) + "\n")
 
 
-def test_the_experiment_analyses_the_tasks_every_method_has_a_window_of(tmp_path: Path) -> None:
-    """`hitl_experiment.sh analyse` over partial runs: keep-left (60 and 55 episodes) is analysed
-    over 55, keep-right (a run still at 20) is left out rather than cutting keep-left to 20."""
-    import os
+def _experiment(env: dict, *args: str, timeout: int = 300):
     import subprocess
+
+    return subprocess.run(["bash", str(ROOT / "experiments" / "hitl_experiment.sh"), *args],
+                          env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def test_the_experiment_analyses_every_run_with_a_window_and_keeps_the_record(tmp_path: Path) -> None:
+    """`hitl_experiment.sh` over partial runs: keep-left (60 and 55 episodes) and DSRL's keep-right
+    (80) are analysed over the common 55; Policy Decorator's keep-right (20, under a window) is left
+    out. The logs copied to OUT are the record: once the run folders are gone the analysis is the same,
+    a finished run is not rerun (no stand-in is started), and a shorter rerun does not overwrite it."""
+    import os
+    import shutil
     import sys
 
     root, out = tmp_path / "runs", tmp_path / "out"
@@ -74,16 +83,36 @@ def test_the_experiment_analyses_the_tasks_every_method_has_a_window_of(tmp_path
     _run_folder(root, "dsrl", kr, 80)
     _run_folder(root, "policy_decorator", kr, 20)
     env = {**os.environ, "ROOT": str(root), "OUT": str(out), "PY": sys.executable}
-    done = subprocess.run(["bash", str(ROOT / "experiments" / "hitl_experiment.sh"), "analyse"],
-                          env=env, capture_output=True, text=True, timeout=300)
+    done = _experiment(env, "analyse")
     assert done.returncode == 0, done.stderr[-2000:]
-    assert f"{kr} left out (20 episodes" in done.stdout
+    assert f"policy_decorator on {kr} left out (20 episodes" in done.stdout
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["episodes"] == 55 and summary["tasks"] == [kl]
+    assert summary["episodes"] == 55 and summary["tasks"] == [kl, kr]
+    assert sorted(summary["analyses"]["dsrl"]) == [kl, kr]
+    assert sorted(summary["analyses"]["policy_decorator"]) == [kl]
     assert (out / "real_compare.png").is_file() and (out / "findings.md").is_file()
+    findings = (out / "findings.md").read_text()
+    assert f"| {kr} | DSRL keeps the base's success |" in findings
+    assert f"| {kr} | Policy Decorator is slower" not in findings  # no Policy Decorator run there
+
+    # the run folders gone: the record alone gives the same analysis; finished runs are not rerun
+    shutil.rmtree(root)
+    (out / "summary.json").unlink()
+    again = _experiment({**env, "TASKS": kl, "EPISODES": "55"})
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert again.stdout.count("not rerun") == 2 and not root.exists()  # no stand-in, no run folder
+    assert json.loads((out / "summary.json").read_text())["episodes"] == 55
+
+    # a shorter rerun (a new run folder) leaves the longer record as it is
+    record = out / "logs" / kl / "dsrl_seed_0_episodes.csv"
+    before = record.read_text()
+    _run_folder(root, "dsrl", kl, 52)
+    kept = _experiment({**env, "TASKS": kl}, "analyse")
+    assert kept.returncode == 0, kept.stderr[-2000:]
+    assert "the record is kept" in kept.stdout and record.read_text() == before
+
     # nothing analysable: a clear message and a failing status, no traceback
-    empty = subprocess.run(["bash", str(ROOT / "experiments" / "hitl_experiment.sh"), "analyse"],
-                           env={**env, "ROOT": str(tmp_path / "none"), "OUT": str(tmp_path / "o2")},
-                           capture_output=True, text=True, timeout=120)
-    assert empty.returncode != 0 and "no task has a window" in empty.stdout
+    empty = _experiment({**env, "ROOT": str(tmp_path / "none"), "OUT": str(tmp_path / "o2")}, "analyse",
+                        timeout=120)
+    assert empty.returncode != 0 and "no run has a window" in empty.stdout
     assert "Traceback" not in empty.stderr

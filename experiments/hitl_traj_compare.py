@@ -30,10 +30,10 @@ WINDOW = 100  # the paper's "final 100 episodes"
 SIM_GOAL_Y = 4.0  # the simulated corridor's goal (0, +4) before scaling
 
 
-def _area(seed_dir: Path) -> dict:
+def _area(seed_dir: Path | None) -> dict:
     """The run's [area] settings, as `hitl adapt` recorded them (else the shipped ones)."""
-    record = seed_dir / "hitl.json"
-    if record.is_file():
+    record = seed_dir / "hitl.json" if seed_dir else None
+    if record and record.is_file():
         return json.loads(record.read_text())["settings"]["area"]
     from socnav_mj.hitl.settings import load_settings
 
@@ -80,6 +80,7 @@ def main(argv: list[str]) -> int:
     if not rows:
         print(f"hitl_traj_compare: no DSRL run under {root} has recorded trajectories", file=sys.stderr)
         return 1
+    area = area or _area(None)  # only kept pairs: the shipped area
     w, length, scale = float(area["width"]), float(area["length"]), float(area["scale"])
     # the corridor's pedestrians turn round beyond the floor's ends, at its scaled half length
     half_y = max(length / 2, CorridorFlow.half_length * scale) + 0.3

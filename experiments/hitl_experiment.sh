@@ -41,6 +41,10 @@ episodes_done() {  # run folder -> training episodes logged
   logged "$1/seed_0/episodes.csv"
 }
 
+record() {  # task, method -> the prefix of the run's logs in the record
+  echo "$OUT/logs/$1/${2}_"
+}
+
 logged() {  # log file -> episodes in it
   [[ -f $1 ]] && echo $(( $(wc -l < "$1") - 1 )) || echo 0
 }
@@ -62,7 +66,7 @@ keep_logs() {  # run folder, record prefix: the run's logs into the record, unle
 analyse() {  # every run with a window's worth, over the common budget; OUT/logs is the record
   local src=() n t m rec done_min=""
   for t in $TASKS; do for m in $METHODS; do
-    rec="$OUT/logs/$t/${m}_"
+    rec=$(record "$t" "$m")
     keep_logs "$ROOT/$m/$t/seed_0" "$rec"
     n=$(logged "${rec}seed_0_episodes.csv")
     if [[ $n -lt $WINDOW ]]; then
@@ -92,7 +96,7 @@ todo=()  # "method task" of the runs still to go
 for t in $TASKS; do for m in $METHODS; do
   run="$ROOT/$m/$t"
   [[ $(episodes_done "$run") -ge $EPISODES ]] && continue
-  if [[ ! -d $run && $(logged "$OUT/logs/$t/${m}_seed_0_episodes.csv") -ge $EPISODES ]]; then
+  if [[ ! -d $run && $(logged "$(record "$t" "$m")seed_0_episodes.csv") -ge $EPISODES ]]; then
     echo "== $m on $t: $EPISODES episodes in the record $OUT/logs/$t (its run folder is gone); not rerun"
     continue
   fi

@@ -41,17 +41,16 @@ def _area(seed_dir: Path | None) -> dict:
     return {"width": a.width, "length": a.length, "scale": a.scale}
 
 
-def _kept(out: Path, fresh: set[str]) -> list[tuple[str, Path, list[int]]]:
-    """The pairs copied by an earlier analysis for tasks whose run folder is gone (the record)."""
+def _pairs(out: Path) -> list[tuple[str, Path, list[int]]]:
+    """Every task's pair under `OUT/traj_compare` (the record): fresh copies and earlier ones alike."""
     rows = []
     for traj in sorted(out.glob("traj_compare/*/traj")):
-        task = traj.parent.name
         adapted = sorted(traj.glob("adapted_*.npz"))
-        if task in fresh or len(adapted) != 1:
+        if len(adapted) != 1:
             continue
         episode = int(adapted[0].stem.split("_")[1])
         if (traj / f"base_{episode:05d}.npz").is_file():
-            rows.append((task, traj.parent, [episode]))
+            rows.append((traj.parent.name, traj.parent, [episode]))
     return rows
 
 
@@ -60,7 +59,7 @@ def main(argv: list[str]) -> int:
         print(__doc__.strip().splitlines()[2].strip(), file=sys.stderr)
         return 2
     root, out = Path(argv[0]), Path(argv[1])
-    rows, area = [], None
+    area = None
     for seed_dir in sorted(root.glob("dsrl/*/seed_0")):
         task = seed_dir.parent.name
         episodes = select_episodes(seed_dir, k=1, window=WINDOW)
@@ -73,14 +72,12 @@ def main(argv: list[str]) -> int:
             stale.unlink()
         for kind in ("base", "adapted"):
             shutil.copy2(seed_dir / "traj" / f"{kind}_{episodes[0]:05d}.npz", dst)
-        rows.append((task, dst.parent, episodes))
         area = area or _area(seed_dir)
-    rows += _kept(out, {task for task, _, _ in rows})
-    rows.sort(key=lambda row: row[0])
+    rows = _pairs(out)
     if not rows:
         print(f"hitl_traj_compare: no DSRL run under {root} has recorded trajectories", file=sys.stderr)
         return 1
-    area = area or _area(None)  # only kept pairs: the shipped area
+    area = area or _area(None)  # only earlier pairs: the shipped area
     w, length, scale = float(area["width"]), float(area["length"]), float(area["scale"])
     # the corridor's pedestrians turn round beyond the floor's ends, at its scaled half length
     half_y = max(length / 2, CorridorFlow.half_length * scale) + 0.3

@@ -33,6 +33,11 @@ DSRL_COLOR = "#d62728"
 
 
 
+def _seeds(n: int) -> str:
+    """A legend's seed count ("1 seed", "5 seeds")."""
+    return f"{n} seed" if n == 1 else f"{n} seeds"
+
+
 def _save(fig, out: str | Path) -> Path:
     """Lay out, write and close a figure; returns its path."""
     fig.tight_layout()
@@ -229,7 +234,7 @@ def plot_base_comparison(
             mean = np.asarray(r["adapted"][metric]["mean"], float)[: len(x)]  # None -> NaN
             std = np.asarray(r["adapted"][metric]["std"], float)[: len(x)]
             ax.plot(x, mean, color=color, lw=1.6, marker="o" if len(x) < 12 else None, ms=3,
-                    label=f"{lab} ({r['n_seeds']} seeds)")
+                    label=f"{lab} ({_seeds(r['n_seeds'])})")
             ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.18, lw=0)
             if "base" in r:
                 ax.plot(x, np.asarray(r["base"][metric]["mean"], float)[: len(x)], color=color, lw=1.0, ls="--")
@@ -286,7 +291,7 @@ def plot_method_comparison(
                 std = np.asarray(r["diff"][metric]["std"], float)[: len(x)]
                 top = 3 if m == "dsrl" else 2  # the proposed method stays visible where lines meet
                 ax.plot(x, mean, color=colors[m], lw=1.5, marker="o" if len(x) < 12 else None, ms=3,
-                        label=f"{METHOD_LABELS.get(m, m)} ({r['n_seeds']} seeds)", zorder=top)
+                        label=f"{METHOD_LABELS.get(m, m)} ({_seeds(r['n_seeds'])})", zorder=top)
                 ax.fill_between(x, mean - std, mean + std, color=colors[m], alpha=0.18, lw=0)
             if i == 0:
                 ax.set_title(task, fontsize=9)
@@ -300,8 +305,10 @@ def plot_method_comparison(
             ax.tick_params(labelsize=7)
             ax.grid(alpha=0.3)
     sep = "\n" if len(tasks) < 3 else " "  # narrow figures: two title lines, not off the edges
-    fig.suptitle(f"Difference from the base diffusion policy per method{sep}(0 = base; band: ±1 std "
-                 "over seeds)", fontsize=10)
+    one_seed = all(r.get("n_seeds") == 1 for m in methods for r in analyses[m].values())
+    band = "one seed, no band" if one_seed else "band: ±1 std over seeds"
+    fig.suptitle(f"Difference from the base diffusion policy per method{sep}(0 = base; {band})",
+                 fontsize=10)
     fig.tight_layout()
     paths = []
     for fmt in formats:

@@ -20,8 +20,9 @@
 # Cost: one run (500 episode pairs at x10) took 80 min of wall time on two free cores, 31 min of it
 # updates (DSRL on keep-left: 4,775 s, 1,837 s; DSRL on keep-right, on a day the updates ran at less than
 # half that speed: 2.6 h; Policy Decorator on keep-right: 68 min). The stand-in's physics alone takes ~0.6
-# of a core at x10, so runs go side by side only on a machine with a core per process (4 or more), each pipeline
-# with its own stand-in on its own DDS domain; on two cores two pipelines overran about once an episode:
+# of a core at x10, so runs go side by side only on a machine with a core per process (4 or more), each
+# pipeline with its own stand-in on its own DDS domain; on two cores two pipelines overran about once an
+# episode:
 #   METHODS=dsrl DOMAIN=42 bash experiments/hitl_experiment.sh &
 #   METHODS=policy_decorator DOMAIN=43 bash experiments/hitl_experiment.sh &
 set -euo pipefail

@@ -21,12 +21,14 @@ ROOT = Path(__file__).resolve().parents[1]
 COMMITTED = ROOT / "results" / "base" / "qsm_multiseed_eval.episodes.json"
 #: the v0 task the committed evaluation ran on (any spelling resolves to it)
 TASK = "circle15-v0"
-#: torch's CPU capability on the machine that made the committed evaluation (an AVX-512 Xeon). The
-#: base's float kernels differ between instruction sets in the last bits and a closed-loop rover
-#: episode amplifies that (seen on AVX2: the same outcomes, but 0.2 m of path, 4 mm of clearance and
-#: one 0.25 s step apart over a Circle15 episode), so the record is exact only there; elsewhere the
-#: episode's outcome must be the committed one and its navigation time within two steps.
-RECORDED_CPU_CAPABILITY = "AVX512"
+#: the CPU vendor and torch's CPU capability of the machine that made the committed evaluation (an
+#: AVX-512 Xeon). The base's float kernels differ in the last bits between instruction sets, and
+#: between vendors with the same one (MKL dispatches on the vendor), and a closed-loop rover episode
+#: amplifies that (seen on AVX2: the same outcomes, but 0.2 m of path, 4 mm of clearance and one
+#: 0.25 s step apart over a Circle15 episode; on an AVX-512 EPYC: the same outcomes and times, 4 mm
+#: of path and 2 mm of clearance apart), so the record is exact only there; elsewhere the episode's
+#: outcome must be the committed one and its navigation time within two steps.
+RECORDED_CPU = ("GenuineIntel", "AVX512")
 OUTCOME = ("seed", "success", "collision", "timeout")
 
 
@@ -85,6 +87,16 @@ def test_cli_any_seed_range_with_a_reference_policy(capsys) -> None:
     assert [e["seed"] for e in out["per_episode"]] == [900000, 900001, 7]
 
 
+def _cpu_vendor() -> str:
+    """The CPU's vendor id ("GenuineIntel", "AuthenticAMD"), or "" where /proc/cpuinfo has none."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return ""
+    return next((line.split(":", 1)[1].strip() for line in text.splitlines()
+                 if line.startswith("vendor_id")), "")
+
+
 def _script():
     spec = importlib.util.spec_from_file_location(
         "base_policy_eval", ROOT / "experiments" / "base_policy_eval.py")
@@ -113,7 +125,7 @@ def test_cli_and_script_agree_per_episode_and_with_the_committed_run(capsys) -> 
     committed = {e["seed"]: e for e in json.loads(COMMITTED.read_text())["Circle15/mecanum"]}
     import torch
 
-    exact = torch.backends.cpu.get_cpu_capability() == RECORDED_CPU_CAPABILITY
+    exact = (_cpu_vendor(), torch.backends.cpu.get_cpu_capability()) == RECORDED_CPU
     for seed in (1000, 1003):
         if exact:
             assert cli[seed] == committed[seed], seed
